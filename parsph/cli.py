@@ -1,28 +1,190 @@
-"""The parsph command line."""
+"""The parsph command line.
+
+::
+
+    parsph cases                                  the built-in cases, one a line
+    parsph config CASE [--set key=value ...]      the resolved configuration as TOML
+    parsph run CASE [--set key=value ...] [--spacing M] [--end-time S] [--out DIR] [--quiet]
+
+CASE is a built-in case name or a TOML file (see :mod:`parsph.config`). The same command
+works alone (one rank), under ``mpiexec -n N python -m mpi4py -m parsph.cli ...`` and as
+the ``parsph`` console script. Every rank parses and validates the same input, so a bad
+value fails on all of them at once: rank 0 prints one line ``parsph: error: <message>``
+to stderr, every rank exits with status 2, and MPI is finalised normally (no MPI_Abort).
+"""
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
+import os
 import sys
+import time
+from pathlib import Path
 
 from . import __version__
+from .config import CASES, ConfigError, load_config, parse_value
+
+#: Exit status for a bad command line or configuration (as argparse uses).
+EXIT_USAGE = 2
+
+
+class _SerialComm:
+    """Stands in for MPI.COMM_WORLD when mpi4py is not importable."""
+
+    def Get_rank(self) -> int:  # noqa: N802 - the mpi4py spelling
+        return 0
+
+    def Get_size(self) -> int:  # noqa: N802
+        return 1
+
+    def bcast(self, obj, root=0):
+        return obj
+
+
+def _world():
+    """MPI.COMM_WORLD (initialising MPI on first use), or a serial stand-in."""
+    try:
+        from mpi4py import MPI
+    except ImportError:  # pragma: no cover - mpi4py is a dependency
+        return _SerialComm()
+    return MPI.COMM_WORLD
+
+
+def _error(comm, message: str) -> int:
+    if comm.Get_rank() == 0:
+        print(f"parsph: error: {message}", file=sys.stderr, flush=True)
+    return EXIT_USAGE
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("case", metavar="CASE", help="a built-in case name (parsph cases) or a TOML file")
+    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="extend", nargs="+",
+                   default=[], help="override a configuration key, e.g. fluid.yield_stress_pa=16 "
+                                    "(repeatable)")
+    p.add_argument("--spacing", metavar="M", help="particle spacing spacing_m in m")
+    p.add_argument("--end-time", metavar="S", help="simulated time end_time_s in s")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``parsph`` and its subcommands."""
     p = argparse.ArgumentParser(
         prog="parsph",
         description="Parallel 3D incompressible SPH for self-compacting concrete with steel fibres.",
     )
     p.add_argument("--version", action="version", version=f"parsph {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
+
+    c = sub.add_parser("config", help="print the resolved configuration as TOML",
+                       description="Print the fully resolved configuration of a case as TOML "
+                                   "(a file that 'parsph run' reads back).")
+    _add_config_args(c)
+
+    r = sub.add_parser("run", help="run a case",
+                       description="Run a case, alone or under mpiexec -n N.")
+    _add_config_args(r)
+    r.add_argument("--out", metavar="DIR", help="run directory (default runs/<case>-<YYYYmmdd-HHMMSS>)")
+    r.add_argument("--quiet", action="store_true", help="log warnings only (output.quiet = true)")
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    parser.parse_args(argv)
-    parser.print_help()
-    print("\nNo subcommands yet: the solver and its cases are still being built.", file=sys.stderr)
+def _load(args) -> object:
+    """The validated Config of a ``config`` or ``run`` command line."""
+    overrides = list(args.overrides)
+    if getattr(args, "quiet", False):
+        overrides.append("output.quiet=true")
+    spacing = parse_value(args.spacing) if args.spacing is not None else None
+    end_time = parse_value(args.end_time) if args.end_time is not None else None
+    return load_config(args.case, overrides, spacing=spacing, end_time=end_time)
+
+
+def _cmd_cases(args, comm) -> int:
+    if comm.Get_rank() == 0:
+        width = max(map(len, CASES), default=0)
+        for name, info in CASES.items():
+            print(f"{name:<{width}}  {info.description}")
     return 0
 
 
+def _cmd_config(args, comm) -> int:
+    try:
+        cfg = _load(args)
+    except ConfigError as e:
+        return _error(comm, e.message)
+    if comm.Get_rank() == 0:
+        sys.stdout.write(cfg.to_toml())
+        sys.stdout.flush()
+    return 0
+
+
+def _default_out_dir(case: str, comm) -> Path:
+    # One name for all ranks: rank 0's clock.
+    stamp = time.strftime("%Y%m%d-%H%M%S") if comm.Get_rank() == 0 else None
+    stamp = comm.bcast(stamp, root=0)
+    return Path("runs") / f"{case}-{stamp}"
+
+
+def _cmd_run(args, comm) -> int:
+    try:
+        cfg = _load(args)
+    except ConfigError as e:
+        return _error(comm, e.message)
+    out_dir = Path(args.out) if args.out else _default_out_dir(cfg.case, comm)
+    try:
+        simulation = importlib.import_module("parsph.simulation")
+    except ModuleNotFoundError as e:
+        if e.name != "parsph.simulation":
+            raise
+        return _error(comm, "the solver (parsph.simulation) is not installed in this version")
+    simulation.run(cfg, out_dir, comm)
+    return 0
+
+
+_COMMANDS = {"cases": _cmd_cases, "config": _cmd_config, "run": _cmd_run}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; return the exit status (0, or 2 for a bad command line or
+    configuration).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name (default ``sys.argv[1:]``).
+    """
+    comm = _world()
+    parser = build_parser()
+    # Only rank 0 speaks for argparse (usage errors, --help, --version).
+    quiet = comm.Get_rank() != 0
+    with open(os.devnull, "w") as devnull, \
+            contextlib.redirect_stdout(devnull if quiet else sys.stdout), \
+            contextlib.redirect_stderr(devnull if quiet else sys.stderr):
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:
+            return e.code if isinstance(e.code, int) else EXIT_USAGE
+    if args.command is None:
+        if not quiet:
+            parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    return _COMMANDS[args.command](args, comm)
+
+
+def _finalize_mpi() -> None:
+    """Finalise MPI if this process initialised it. Under ``python -m mpi4py`` a
+    SystemExit with a non-zero status otherwise turns into MPI_Abort at exit (and a noisy
+    abort message from every rank); every non-zero status of :func:`main` is one all ranks
+    reach together, so a collective finalise is safe."""
+    mpi = sys.modules.get("mpi4py.MPI")
+    if mpi is not None and mpi.Is_initialized() and not mpi.Is_finalized():
+        mpi.Finalize()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    status = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    _finalize_mpi()
+    sys.exit(status)

@@ -1,0 +1,11 @@
+"""Built-in cases: each builds its particles and box from the configuration and
+computes its metrics against its reference."""
+from __future__ import annotations
+
+from . import dam_break, hydrostatic, poiseuille
+
+BUILDERS = {
+    "hydrostatic": hydrostatic,
+    "poiseuille-bingham": poiseuille,
+    "dam-break": dam_break,
+}

@@ -1,0 +1,1076 @@
+r"""The configuration of a run: one frozen object, every parameter defined once.
+
+A run is described by a :class:`Config`. It is built by :func:`load_config` from, in
+increasing order of precedence,
+
+1. the schema defaults (the :data:`SCHEMA` below, one :class:`Param` per key),
+2. the defaults of the chosen built-in case (:func:`register_case`, :data:`CASES`),
+3. a TOML file (optional; its top-level ``case`` key names the built-in case it
+   specialises, its tables override that case's defaults),
+4. ``key=value`` overrides (``parsph run CASE --set fluid.yield_stress_pa=16``),
+5. the ``spacing`` and ``end_time`` shortcuts (``--spacing``, ``--end-time``).
+
+All of them go through the same validation: the key must exist (otherwise the closest
+known keys are suggested), the value must have the right type and lie in the allowed
+range, and after merging the cross-key checks of the case must pass. The first problem
+found, in a fixed order, raises a :class:`ConfigError` whose one-line message names the
+key, the bad value and what is allowed, e.g.::
+
+    fluid.viscosity_pa_s = -3.0: must be >= 0 (plastic viscosity, Pa s)
+
+Keys carry their unit in the name (``spacing_m``, ``viscosity_pa_s``); values are SI.
+
+Layout of the keys::
+
+    case, spacing_m, end_time_s, h_over_dx, gravity_m_s2, seed     (top level)
+    fluid.*     density and regularised Bingham rheology
+    solver.*    time step, linear solvers, free surface, shifting
+    walls.*     wall boundary condition
+    output.*    snapshot cadence, verbosity
+    parallel.*  slab decomposition
+    geometry.*  declared by each case (a key the case does not declare is unknown)
+
+Examples
+--------
+>>> cfg = load_config("dam-break", ["fluid.viscosity_pa_s=0.01"], spacing=0.004)
+>>> cfg.fluid.viscosity_pa_s, cfg.spacing_m, cfg.geometry.column_width_m
+(0.01, 0.004, 0.1)
+>>> cfg.get("solver.cfl")
+0.2
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import os
+import re
+import tomllib
+import types
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = [
+    "CASES",
+    "SCHEMA",
+    "SECTIONS",
+    "CaseInfo",
+    "Config",
+    "ConfigError",
+    "Param",
+    "Vector",
+    "case_params",
+    "check_resolution",
+    "config_from_dict",
+    "dumps_toml",
+    "load_config",
+    "parse_override",
+    "parse_value",
+    "register_case",
+]
+
+#: The tables of a configuration, in the order they are validated and written.
+SECTIONS = ("fluid", "solver", "walls", "output", "parallel", "geometry")
+
+
+class ConfigError(Exception):
+    """A configuration problem, with one message naming the key, the value and what is
+    allowed.
+
+    Parameters
+    ----------
+    message : str
+        The whole message, one line, ready to print after ``parsph: error:``.
+    key : str, optional
+        The dotted key concerned, when there is one.
+    """
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(message)
+        self.message = message
+        self.key = key
+
+    def __str__(self) -> str:
+        return self.message
+
+
+# ---------------------------------------------------------------------------
+# parameters
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Vector:
+    """The type of a fixed-length vector of floats (e.g. ``Vector(3)`` for gravity)."""
+
+    length: int
+
+    def __repr__(self) -> str:
+        return f"Vector({self.length})"
+
+
+def _show(value: Any) -> str:
+    """A value as the user would write it in TOML (strings quoted as in the message)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_show(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{k} = {_show(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+def _num(x: float) -> str:
+    """A bound or derived number, short (``0``, ``1e+05``, ``0.02``)."""
+    return f"{x:.6g}"
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class Param:
+    """One configuration parameter: its key, type, default, unit, allowed values and doc.
+
+    Parameters
+    ----------
+    key : str
+        Dotted key, ``"spacing_m"`` or ``"fluid.yield_stress_pa"``; the unit is in the name.
+    type : type or Vector
+        ``float``, ``int``, ``bool``, ``str`` or ``Vector(n)`` (n floats).
+    default : object
+        The default value; it is validated when the parameter is defined.
+    unit : str
+        The unit (``"m"``, ``"Pa s"``), ``""`` for a dimensionless number.
+    doc : str
+        One line saying what it is; it ends the range messages and the TOML comments.
+    min, max : float, optional
+        Bounds of a number; ``min_inclusive``/``max_inclusive`` say whether they are allowed.
+    choices : tuple, optional
+        The only values allowed.
+    check : callable, optional
+        ``check(value) -> str | None``: an error text (without the key) or None.
+
+    Notes
+    -----
+    Floats must be finite; an int is accepted (and converted) where a float is expected,
+    but a float is not accepted for an int and a number is not accepted for a bool.
+    """
+
+    key: str
+    type: Any
+    default: Any
+    unit: str
+    doc: str
+    min: float | None = None
+    max: float | None = None
+    min_inclusive: bool = True
+    max_inclusive: bool = True
+    choices: tuple | None = None
+    check: Callable[[Any], str | None] | None = field(default=None, compare=False)
+
+    def __post_init__(self):
+        if not re.fullmatch(r"[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*)?", self.key):
+            raise ValueError(f"bad parameter key {self.key!r}")
+        if not (self.type in (float, int, bool, str) or isinstance(self.type, Vector)):
+            raise ValueError(f"{self.key}: unsupported type {self.type!r}")
+        try:  # the custom check may need the registry, not yet filled: type and range only
+            v = self._coerce_type(self.default)
+            msg = self._range_error(v)
+            if msg:
+                raise ConfigError(f"{self.key} = {_show(v)}: {msg}")
+            object.__setattr__(self, "default", v)
+        except ConfigError as e:
+            raise ValueError(f"bad default: {e}") from None
+
+    @property
+    def section(self) -> str | None:
+        """The table the key belongs to, None at top level."""
+        return self.key.split(".")[0] if "." in self.key else None
+
+    @property
+    def name(self) -> str:
+        """The key within its table."""
+        return self.key.rsplit(".", 1)[-1]
+
+    @property
+    def annotation(self) -> Any:
+        """The Python type of a validated value."""
+        return tuple[float, ...] if isinstance(self.type, Vector) else self.type
+
+    def _unit_suffix(self) -> str:
+        return f" ({self.unit})" if self.unit else ""
+
+    def _about(self) -> str:
+        return f" ({self.doc}, {self.unit})" if self.unit else f" ({self.doc})"
+
+    def _type_error(self, value: Any, expected: str) -> ConfigError:
+        return ConfigError(f"{self.key} = {_show(value)}: {expected}{self._unit_suffix()}", self.key)
+
+    def _coerce_type(self, value: Any) -> Any:
+        t = self.type
+        if t is float:
+            if not _is_number(value):
+                raise self._type_error(value, "expected a number")
+            try:
+                v = float(value)
+            except OverflowError:
+                v = math.inf
+            if not math.isfinite(v):
+                raise self._type_error(value, "must be a finite number")
+            return v
+        if t is int:
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise self._type_error(value, "expected an integer")
+            return int(value)
+        if t is bool:
+            if not isinstance(value, bool):
+                raise self._type_error(value, "expected true or false")
+            return value
+        if t is str:
+            if not isinstance(value, str):
+                raise self._type_error(value, "expected a string")
+            return value
+        # Vector
+        n = t.length
+        if not isinstance(value, (list, tuple)) or len(value) != n or not all(map(_is_number, value)):
+            raise self._type_error(value, f"expected {n} numbers")
+        try:
+            v = tuple(float(x) for x in value)
+        except OverflowError:
+            v = (math.inf,)
+        if not all(math.isfinite(x) for x in v):
+            raise self._type_error(value, f"expected {n} finite numbers")
+        return v
+
+    def _range_error(self, v: Any) -> str | None:
+        if self.choices is not None and v not in self.choices:
+            return "must be one of " + ", ".join(_show(c) for c in self.choices)
+        lo, hi = self.min, self.max
+        if lo is not None and (v < lo if self.min_inclusive else v <= lo) or \
+                hi is not None and (v > hi if self.max_inclusive else v >= hi):
+            if lo is not None and hi is not None:
+                return (f"must be in {'[' if self.min_inclusive else '('}{_num(lo)}, "
+                        f"{_num(hi)}{']' if self.max_inclusive else ')'}")
+            if lo is not None:
+                return f"must be {'>=' if self.min_inclusive else '>'} {_num(lo)}"
+            return f"must be {'<=' if self.max_inclusive else '<'} {_num(hi)}"
+        return None
+
+    def validate(self, value: Any) -> Any:
+        """Return ``value`` converted to this parameter's type, or raise ConfigError.
+
+        Parameters
+        ----------
+        value : object
+            A value as read from TOML or parsed from an override.
+
+        Returns
+        -------
+        object
+            float, int, bool, str, or a tuple of floats for a vector.
+        """
+        v = self._coerce_type(value)
+        msg = self._range_error(v)
+        if msg:
+            raise ConfigError(f"{self.key} = {_show(v)}: {msg}{self._about()}", self.key)
+        if self.check is not None:
+            msg = self.check(v)
+            if msg:
+                raise ConfigError(f"{self.key} = {_show(v)}: {msg}", self.key)
+        return v
+
+    def describe(self) -> str:
+        """One line for TOML comments and listings: doc, unit and allowed values."""
+        unit = f" [{self.unit}]" if self.unit else ""
+        return f"{self.doc}{unit}"
+
+
+def _case_check(name: str) -> str | None:
+    if name in CASES:
+        return None
+    return "unknown case" + _suggest_case(name)
+
+
+def _suggest_case(name: str) -> str:
+    close = difflib.get_close_matches(name, list(CASES), n=1)
+    if close:
+        return f"; did you mean {close[0]!r}?"
+    return "; built-in cases: " + ", ".join(sorted(CASES))
+
+
+#: Every parameter except the geometry of a case, in validation (and output) order.
+SCHEMA: tuple[Param, ...] = (
+    Param("case", str, "hydrostatic", "", "the built-in case", check=_case_check),
+    Param("spacing_m", float, 0.01, "m", "particle spacing dx", min=0.0, min_inclusive=False),
+    Param("end_time_s", float, 1.0, "s", "simulated time", min=0.0, min_inclusive=False),
+    Param("h_over_dx", float, 1.3, "", "smoothing length over particle spacing", min=1.0, max=2.0),
+    Param("gravity_m_s2", Vector(3), (0.0, 0.0, -9.81), "m/s^2", "gravitational acceleration"),
+    Param("seed", int, 1, "", "random seed", min=0),
+    Param("fluid.density_kg_m3", float, 2400.0, "kg/m^3", "density", min=0.0, min_inclusive=False),
+    Param("fluid.viscosity_pa_s", float, 40.0, "Pa s", "plastic viscosity", min=0.0),
+    Param("fluid.yield_stress_pa", float, 0.0, "Pa", "yield stress", min=0.0),
+    Param("fluid.regularisation_s", float, 1e5, "s",
+          "m of tau = eta*gdot + tau0*(1 - exp(-m*gdot))", min=0.0, min_inclusive=False),
+    Param("fluid.viscosity_cap_pa_s", float, 0.0, "Pa s",
+          "cap on the apparent viscosity, 0 for no cap", min=0.0),
+    Param("solver.cfl", float, 0.2, "", "CFL number", min=0.0, max=1.0, min_inclusive=False),
+    Param("solver.dt_max_s", float, 1e-2, "s", "largest time step", min=0.0, min_inclusive=False),
+    Param("solver.pressure_rtol", float, 1e-8, "", "relative residual of the pressure CG",
+          min=0.0, max=1.0, min_inclusive=False, max_inclusive=False),
+    Param("solver.viscous_rtol", float, 1e-8, "", "relative residual of the viscous CG",
+          min=0.0, max=1.0, min_inclusive=False, max_inclusive=False),
+    Param("solver.cg_maxiter", int, 5000, "", "most CG iterations per solve", min=1),
+    Param("solver.free_surface_threshold", float, 2.2, "",
+          "divergence of position below which a particle is on the free surface",
+          min=0.0, max=3.0, min_inclusive=False, max_inclusive=False),
+    Param("solver.shifting", float, 0.01, "", "particle shifting coefficient (Lind et al. 2012)",
+          min=0.0),
+    Param("solver.max_steps", int, 0, "", "most time steps, 0 for no limit", min=0),
+    Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
+    Param("output.interval_s", float, 0.1, "s", "simulated time between snapshots",
+          min=0.0, min_inclusive=False),
+    Param("output.quiet", bool, False, "", "log warnings only"),
+    Param("parallel.axis", int, 0, "", "axis of the slab decomposition", choices=(0, 1, 2)),
+    Param("parallel.rebalance_threshold", float, 1.1, "",
+          "max/mean particles per rank above which the slabs are recut", min=1.0),
+)
+
+_SCHEMA_BY_KEY: dict[str, Param] = {p.key: p for p in SCHEMA}
+_TOP = tuple(p for p in SCHEMA if p.section is None)
+
+
+# ---------------------------------------------------------------------------
+# sections and the Config object
+# ---------------------------------------------------------------------------
+
+
+def _section_to_dict(self) -> dict[str, Any]:
+    return {p.name: (list(v) if isinstance(v := getattr(self, p.name), tuple) else v)
+            for p in self._params}
+
+
+def _section_post_init(self) -> None:
+    for p in self._params:
+        object.__setattr__(self, p.name, p.validate(getattr(self, p.name)))
+
+
+def _section_reduce(self):
+    return (_section_from_dict, (self._case, self._section, self.to_dict()))
+
+
+def _section_from_dict(case: str | None, section: str, values: Mapping[str, Any]):
+    cls = CASES[case].geometry_class if section == "geometry" else _SECTION_CLASSES[section]
+    return cls(**values)
+
+
+def _make_section_class(section: str, params: Sequence[Param], case: str | None = None) -> type:
+    """A frozen, keyword-only dataclass holding one table of validated values."""
+    base = "".join(w.capitalize() for w in re.split(r"[-_ ]", case)) if case else ""
+    name = f"{base}{section.capitalize()}Config"
+    lines = "\n".join(f"    {p.name} : {p.describe()}" for p in params) or "    (none)"
+    ns = {
+        "__module__": __name__,
+        "__doc__": f"The [{section}] table{f' of case {case!r}' if case else ''}.\n\n"
+                   f"Attributes\n----------\n{lines}\n",
+        "_params": tuple(params),
+        "_section": section,
+        "_case": case,
+        "__post_init__": _section_post_init,
+        "__reduce__": _section_reduce,
+        "to_dict": _section_to_dict,
+    }
+    cls = dataclasses.make_dataclass(name, [(p.name, p.annotation) for p in params],
+                                     namespace=ns, frozen=True, kw_only=True)
+    cls.__module__ = __name__
+    return cls
+
+
+_SECTION_CLASSES: dict[str, type] = {
+    s: _make_section_class(s, [p for p in SCHEMA if p.section == s]) for s in SECTIONS if s != "geometry"
+}
+
+
+def _fmt_config_doc() -> str:
+    lines = [f"    {p.key} : {p.describe()}" for p in SCHEMA]
+    return "\n".join(lines)
+
+
+def _cross_check(cfg: "Config") -> None:
+    """Checks that involve several keys: the general ones, then the case's own."""
+    cap, eta = cfg.fluid.viscosity_cap_pa_s, cfg.fluid.viscosity_pa_s
+    if cap and cap < eta:
+        raise ConfigError(
+            f"fluid.viscosity_cap_pa_s = {_show(cap)}: below the plastic viscosity "
+            f"fluid.viscosity_pa_s = {_show(eta)}; must be 0 (no cap) or >= {_show(eta)} (Pa s)",
+            "fluid.viscosity_cap_pa_s")
+    info = CASES[cfg.case]
+    if info.check is not None:
+        msg = info.check(cfg)
+        if msg:
+            raise ConfigError(msg)
+
+
+class _ConfigMethods:
+    """Methods of :class:`Config` (the class itself is generated from :data:`SCHEMA`)."""
+
+    def __post_init__(self) -> None:
+        for p in _TOP:
+            object.__setattr__(self, p.name, p.validate(getattr(self, p.name)))
+        for s in SECTIONS:
+            want = CASES[self.case].geometry_class if s == "geometry" else _SECTION_CLASSES[s]
+            if type(getattr(self, s)) is not want:
+                raise TypeError(f"Config.{s} must be a {want.__name__}, not {type(getattr(self, s)).__name__}")
+        _cross_check(self)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The configuration as a nested plain dict (top-level values first, then one dict
+        per table), serialisable as JSON or TOML; vectors are lists."""
+        out: dict[str, Any] = {}
+        for p in _TOP:
+            v = getattr(self, p.name)
+            out[p.name] = list(v) if isinstance(v, tuple) else v
+        for s in SECTIONS:
+            out[s] = getattr(self, s).to_dict()
+        return out
+
+    def get(self, key: str) -> Any:
+        """The value of a dotted key, e.g. ``cfg.get("fluid.yield_stress_pa")``.
+
+        Raises
+        ------
+        ConfigError
+            If the key is unknown for this configuration's case (with a suggestion).
+        """
+        params = case_params(self.case)
+        if key not in params:
+            raise ConfigError(_unknown_key_message(key, params, self.case), key)
+        p = params[key]
+        return getattr(getattr(self, p.section), p.name) if p.section else getattr(self, p.name)
+
+    def updated(self, values: Mapping[str, Any]) -> "Config":
+        """A new Config with some dotted keys changed, validated like everything else.
+
+        Parameters
+        ----------
+        values : mapping
+            ``{"fluid.yield_stress_pa": 16.0, ...}``; the case cannot be changed.
+        """
+        flat = _flatten_config(self)
+        params = case_params(self.case)
+        for k, v in values.items():
+            if k not in params:
+                raise ConfigError(_unknown_key_message(k, params, self.case), k)
+            if k == "case" and v != self.case:
+                raise ConfigError(f"case = {_show(v)}: the case of a Config cannot be changed", k)
+            flat[k] = v
+        return _build(self.case, flat)
+
+    def to_toml(self) -> str:
+        """The configuration as a TOML document that :func:`load_config` reads back."""
+        params = case_params(self.case)
+        comments = {k: p.describe() for k, p in params.items()}
+        header = (f"# parsph configuration, case {self.case!r}: {CASES[self.case].description}\n"
+                  f"# load it with: parsph run FILE.toml\n")
+        return header + dumps_toml(self.to_dict(), comments)
+
+    def __reduce__(self):
+        # Rebuilt through the validation on the receiving side (pickling, MPI bcast).
+        return (config_from_dict, (self.to_dict(),))
+
+
+Config = dataclasses.make_dataclass(
+    "Config",
+    [(p.name, p.annotation) for p in _TOP] + [(s, Any) for s in SECTIONS],
+    bases=(_ConfigMethods,),
+    namespace={"__module__": __name__},
+    frozen=True,
+    kw_only=True,
+)
+Config.__module__ = __name__
+Config.__doc__ = f"""The validated configuration of a run: frozen, hashable, keyword-only.
+
+Build it with :func:`load_config` (or :func:`config_from_dict`); construction validates
+every value and the cross-key checks, so a Config always holds a valid configuration.
+Top-level values are attributes (``cfg.spacing_m``), tables are frozen sub-objects
+(``cfg.fluid.yield_stress_pa``, ``cfg.geometry.column_width_m``).
+
+Keys
+----
+{_fmt_config_doc()}
+    geometry.* : declared by the case (see ``CASES[cfg.case].geometry_params``)
+"""
+
+
+# ---------------------------------------------------------------------------
+# the case registry
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class CaseInfo:
+    """A built-in case: its name, one-line description, geometry parameters, defaults
+    (dotted key -> value, over the schema defaults) and optional cross-key check.
+
+    ``check(cfg) -> str | None`` returns a whole error message (naming the key, its value
+    and what is allowed) or None.
+    """
+
+    name: str
+    description: str
+    geometry_params: tuple[Param, ...]
+    defaults: Mapping[str, Any]
+    check: Callable[[Any], str | None] | None
+    geometry_class: type = field(repr=False)
+
+    @property
+    def params(self) -> dict[str, Param]:
+        """Every parameter of this case, dotted key -> Param, in validation order."""
+        return case_params(self.name)
+
+
+#: The built-in cases, name -> CaseInfo, in registration order.
+CASES: dict[str, CaseInfo] = {}
+_PARAMS_CACHE: dict[str, dict[str, Param]] = {}
+
+
+def case_params(case: str) -> dict[str, Param]:
+    """All parameters of a case (schema then geometry), dotted key -> Param."""
+    if case not in _PARAMS_CACHE:
+        d = dict(_SCHEMA_BY_KEY)
+        d.update((p.key, p) for p in CASES[case].geometry_params)
+        _PARAMS_CACHE[case] = d
+    return _PARAMS_CACHE[case]
+
+
+def register_case(name: str, description: str, geometry_params: Iterable[Param],
+                  defaults: Mapping[str, Any], check: Callable[[Any], str | None] | None = None
+                  ) -> CaseInfo:
+    """Register a built-in case (metadata only: the solver attaches its builder elsewhere).
+
+    Parameters
+    ----------
+    name : str
+        The case name used on the command line (``parsph run NAME``).
+    description : str
+        One line, listed by ``parsph cases``.
+    geometry_params : iterable of Param
+        The case's ``geometry.*`` keys (a key without a dot is put under ``geometry.``).
+    defaults : mapping
+        Dotted key -> value overriding the schema defaults for this case.
+    check : callable, optional
+        ``check(cfg) -> str | None``, the cross-key check run after all values are merged.
+
+    Returns
+    -------
+    CaseInfo
+
+    Raises
+    ------
+    ValueError
+        If the name is taken, a geometry key is malformed, or the defaults do not validate.
+    """
+    if name in CASES:
+        raise ValueError(f"case {name!r} is already registered")
+    geo = []
+    for p in geometry_params:
+        if "." not in p.key:
+            p = dataclasses.replace(p, key=f"geometry.{p.key}")
+        if p.section != "geometry":
+            raise ValueError(f"case {name!r}: geometry parameter {p.key!r} is not under geometry.")
+        geo.append(p)
+    if len({p.key for p in geo}) != len(geo):
+        raise ValueError(f"case {name!r}: duplicate geometry keys")
+    info = CaseInfo(name=name, description=description, geometry_params=tuple(geo),
+                    defaults=types.MappingProxyType(dict(defaults)), check=check,
+                    geometry_class=_make_section_class("geometry", geo, case=name))
+    CASES[name] = info
+    _PARAMS_CACHE.pop(name, None)
+    try:
+        params = case_params(name)
+        for k in info.defaults:
+            if k not in params or k == "case":
+                raise ConfigError(_unknown_key_message(k, params, name), k)
+        _build(name, {})
+    except ConfigError as e:
+        del CASES[name]
+        _PARAMS_CACHE.pop(name, None)
+        raise ValueError(f"case {name!r}: bad defaults: {e}") from None
+    return info
+
+
+# ---------------------------------------------------------------------------
+# building a Config
+# ---------------------------------------------------------------------------
+
+
+def _unknown_key_message(key: str, params: Mapping[str, Param], case: str) -> str:
+    known = list(params)
+    # a key without its unit ("spacing" for "spacing_m") first, then difflib
+    close = [k for k in known if k.startswith(key + "_")][:1] if key else []
+    close = close or difflib.get_close_matches(key, known, n=1, cutoff=0.7)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    section = key.split(".")[0] if "." in key else None
+    if key in SECTIONS:
+        names = [p.name for p in params.values() if p.section == key]
+        return f"{key!r} is a table, not a key; its keys: {', '.join(names) or '(none)'}"
+    if section is not None and section not in SECTIONS:
+        if not hint:
+            cs = difflib.get_close_matches(section, SECTIONS, n=1)
+            hint = (f"; did you mean [{cs[0]}]?" if cs else
+                    "; tables are: " + ", ".join(SECTIONS))
+        return f"unknown section {section!r} in key {key!r}{hint}"
+    if section == "geometry":
+        if not hint:
+            names = [p.name for p in params.values() if p.section == "geometry"]
+            hint = f"; its geometry keys: {', '.join(names) or '(none)'}"
+        return f"unknown key {key!r} for case {case!r}{hint}"
+    if not hint and section is not None:
+        names = [p.name for p in params.values() if p.section == section]
+        hint = f"; keys in [{section}]: {', '.join(names)}"
+    return f"unknown key {key!r}{hint}"
+
+
+def _defaults(case: str) -> dict[str, Any]:
+    flat = {k: p.default for k, p in case_params(case).items()}
+    flat.update(CASES[case].defaults)
+    flat["case"] = case
+    return flat
+
+
+def _flatten_config(cfg: Any) -> dict[str, Any]:
+    return {k: cfg.get(k) for k in case_params(cfg.case)}
+
+
+def _build(case: str, changes: Mapping[str, Any], sources: Mapping[str, str] | None = None) -> Any:
+    """Validate ``changes`` (dotted keys, already known) over the case defaults, in schema
+    order, and construct the Config (which runs the cross-key checks)."""
+    params = case_params(case)
+    flat = _defaults(case)
+    flat.update(changes)
+    values: dict[str, Any] = {}
+    for k, p in params.items():
+        try:
+            values[k] = p.validate(flat[k])
+        except ConfigError as e:
+            src = (sources or {}).get(k)
+            if src:
+                raise ConfigError(f"{src}: {e.message}", k) from None
+            raise
+    kw: dict[str, Any] = {p.name: values[p.key] for p in _TOP}
+    for s in SECTIONS:
+        cls = CASES[case].geometry_class if s == "geometry" else _SECTION_CLASSES[s]
+        kw[s] = cls(**{p.name: values[p.key] for p in params.values() if p.section == s})
+    return Config(**kw)
+
+
+def _flatten_mapping(data: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    """Nested TOML tables -> (dotted key, value), in document order. A table under a key
+    that is not a section is kept as a nested key (so it is reported as unknown)."""
+    out: list[tuple[str, Any]] = []
+    for k, v in data.items():
+        if isinstance(v, Mapping) and k not in _SCHEMA_BY_KEY:
+            for k2, v2 in _flatten_mapping(v):
+                out.append((f"{k}.{k2}", v2))
+        else:
+            out.append((k, v))
+    return out
+
+
+def _document_changes(data: Mapping[str, Any], source: str | None) -> tuple[str, dict[str, Any]]:
+    """The case named by a document and its (known) dotted keys -> values."""
+    pre = f"{source}: " if source else ""
+    if "case" not in data:
+        raise ConfigError(f"{pre}missing top-level key 'case' naming the built-in case it "
+                          f"specialises (one of: {', '.join(CASES)})", "case")
+    try:
+        case = _SCHEMA_BY_KEY["case"].validate(data["case"])
+    except ConfigError as e:
+        raise ConfigError(pre + e.message, "case") from None
+    params = case_params(case)
+    changes: dict[str, Any] = {}
+    for k, v in _flatten_mapping(data):
+        if k not in params:
+            raise ConfigError(pre + _unknown_key_message(k, params, case), k)
+        changes[k] = v
+    return case, changes
+
+
+def config_from_dict(data: Mapping[str, Any], source: str | None = None) -> Any:
+    """Build a Config from a nested dict such as :meth:`Config.to_dict` or a TOML document.
+
+    Parameters
+    ----------
+    data : mapping
+        Must hold ``case`` (a built-in case name); everything else overrides that case's
+        defaults.
+    source : str, optional
+        Where the data came from (a file name), put in front of the error messages.
+
+    Raises
+    ------
+    ConfigError
+    """
+    case, changes = _document_changes(data, source)
+    return _build(case, changes, {k: source for k in changes} if source else None)
+
+
+# ---------------------------------------------------------------------------
+# overrides
+# ---------------------------------------------------------------------------
+
+
+def _toml_scalar(text: str) -> tuple[bool, Any]:
+    """(True, value) if ``text`` is one TOML value, else (False, None)."""
+    try:
+        d = tomllib.loads(f"v = {text}")
+    except Exception:  # noqa: BLE001 - anything tomllib rejects is not a TOML value
+        return False, None
+    return (True, d["v"]) if list(d) == ["v"] else (False, None)
+
+
+def _scalar_or_bare(text: str) -> Any:
+    s = text.strip()
+    ok, v = _toml_scalar(s)
+    return v if ok else s
+
+
+def parse_value(text: str, param: Param | None = None) -> Any:
+    """Parse the value of a ``key=value`` override, TOML-ish.
+
+    Numbers, ``true``/``false``, quoted strings and arrays are read as TOML; ``a,b,c``
+    (or ``[a, b, c]`` with bare words) as a list; anything else is a bare string. For a
+    string parameter the text is taken as it is (unless quoted).
+
+    Parameters
+    ----------
+    text : str
+        The text after the ``=``.
+    param : Param, optional
+        The parameter it is for.
+
+    Examples
+    --------
+    >>> parse_value("1e-3"), parse_value("true"), parse_value("0,0,-9.81"), parse_value("abc")
+    (0.001, True, [0, 0, -9.81], 'abc')
+    """
+    s = text.strip()
+    if param is not None and param.type is str:
+        if len(s) >= 2 and s[0] == s[-1] and s[0] in "'\"":
+            ok, v = _toml_scalar(s)
+            if ok and isinstance(v, str):
+                return v
+        return s
+    ok, v = _toml_scalar(s)
+    if ok:
+        return v
+    inner = s[1:-1] if s.startswith("[") and s.endswith("]") else None
+    if inner is not None or "," in s:
+        parts = (s if inner is None else inner).split(",")
+        if len(parts) > 1 and not parts[-1].strip():
+            parts = parts[:-1]  # a trailing comma
+        if parts == [""]:
+            return []
+        return [_scalar_or_bare(p) for p in parts]
+    return s
+
+
+def parse_override(text: str, params: Mapping[str, Param], case: str) -> tuple[str, Any]:
+    """Split and parse one ``key=value`` override for a case; the key must be known.
+
+    Returns
+    -------
+    (key, value) : tuple
+        The dotted key and the parsed (not yet validated) value.
+    """
+    if "=" not in text:
+        raise ConfigError(f"override {text!r}: expected key=value, e.g. fluid.yield_stress_pa=16")
+    key, _, raw = text.partition("=")
+    key = key.strip()
+    if not key:
+        raise ConfigError(f"override {text!r}: expected key=value, e.g. fluid.yield_stress_pa=16")
+    if key not in params:
+        raise ConfigError(_unknown_key_message(key, params, case), key)
+    return key, parse_value(raw, params[key])
+
+
+# ---------------------------------------------------------------------------
+# load_config
+# ---------------------------------------------------------------------------
+
+
+def _read_toml(path: str) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise ConfigError(f"cannot read config file {path!r}: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: invalid TOML: not UTF-8 text ({e.reason})") from None
+    except tomllib.TOMLDecodeError as e:
+        msg = str(e)
+        m = re.search(r"\s*\(at line (\d+), column (\d+)\)$", msg)
+        if m:
+            raise ConfigError(f"{path}, line {m.group(1)}, column {m.group(2)}: invalid TOML: "
+                              f"{msg[:m.start()]}") from None
+        m = re.search(r"\s*\(at end of document\)$", msg)
+        if m:
+            raise ConfigError(f"{path}, at the end: invalid TOML: {msg[:m.start()]}") from None
+        raise ConfigError(f"{path}: invalid TOML: {msg}") from None
+
+
+def _is_path(arg: str) -> bool:
+    return arg.endswith(".toml") or os.sep in arg or (os.altsep or os.sep) in arg or os.path.isfile(arg)
+
+
+def load_config(case_or_path: str, overrides: Sequence[str] = (), spacing: float | None = None,
+                end_time: float | None = None) -> Any:
+    """Load, merge and validate a configuration.
+
+    Parameters
+    ----------
+    case_or_path : str
+        A built-in case name (see :data:`CASES`) or the path of a TOML file whose
+        top-level ``case`` key names the built-in case it specialises.
+    overrides : sequence of str
+        ``key=value`` strings (``--set``), applied in order after the file.
+    spacing : float, optional
+        Particle spacing ``spacing_m`` (``--spacing``), applied last.
+    end_time : float, optional
+        Simulated time ``end_time_s`` (``--end-time``), applied last.
+
+    Returns
+    -------
+    Config
+
+    Raises
+    ------
+    ConfigError
+        On the first problem, in this order: the case or file, unknown keys (file, then
+        overrides), values in schema order, the cross-key checks.
+
+    Notes
+    -----
+    Precedence: schema default < case defaults < TOML file < overrides < spacing/end_time.
+    """
+    if case_or_path in CASES:
+        case, file_changes, source = case_or_path, {}, None
+    elif _is_path(case_or_path):
+        source = case_or_path
+        case, file_changes = _document_changes(_read_toml(source), source)
+    else:
+        raise ConfigError(f"unknown case {case_or_path!r}{_suggest_case(case_or_path)}")
+
+    params = case_params(case)
+    changes: dict[str, Any] = dict(file_changes)
+    sources = {k: source for k in file_changes} if source else {}
+    for text in overrides:
+        key, value = parse_override(text, params, case)
+        if key == "case" and value != case:
+            raise ConfigError(f"case = {_show(value)}: the case is chosen by the CASE argument "
+                              f"(or the 'case' key of a TOML file), not by an override", "case")
+        changes[key] = value
+        sources.pop(key, None)
+    if spacing is not None:
+        changes["spacing_m"] = spacing
+        sources.pop("spacing_m", None)
+    if end_time is not None:
+        changes["end_time_s"] = end_time
+        sources.pop("end_time_s", None)
+    return _build(case, changes, sources)
+
+
+# ---------------------------------------------------------------------------
+# TOML output
+# ---------------------------------------------------------------------------
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _toml_key(k: str) -> str:
+    return k if _BARE_KEY.fullmatch(k) else _toml_string(k)
+
+
+def _toml_string(s: str) -> str:
+    out = ['"']
+    for ch in s:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\t":
+            out.append("\\t")
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    out.append('"')
+    return "".join(out)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return _toml_string(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
+
+
+def dumps_toml(data: Mapping[str, Any], comments: Mapping[str, str] | None = None) -> str:
+    """Write a nested dict as a TOML document (values first, then one table per dict).
+
+    Parameters
+    ----------
+    data : mapping
+        str keys; values bool, int, float, str, lists of those, or mappings (tables).
+    comments : mapping, optional
+        Dotted key -> text written as a ``# text`` comment after the value.
+
+    Returns
+    -------
+    str
+    """
+    comments = comments or {}
+    lines: list[str] = []
+
+    def table(d: Mapping[str, Any], path: tuple[str, ...]) -> None:
+        scalars = [(k, v) for k, v in d.items() if not isinstance(v, Mapping)]
+        tables = [(k, v) for k, v in d.items() if isinstance(v, Mapping)]
+        if path:
+            if lines:
+                lines.append("")
+            lines.append("[" + ".".join(_toml_key(k) for k in path) + "]")
+        for k, v in scalars:
+            text = f"{_toml_key(k)} = {_toml_value(v)}"
+            c = comments.get(".".join((*path, k)))
+            if c:
+                text += "  # " + c.replace("\n", " ")
+            lines.append(text)
+        for k, v in tables:
+            table(v, (*path, k))
+
+    table(data, ())
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# built-in cases (metadata; the solver attaches the builders)
+# ---------------------------------------------------------------------------
+
+
+def check_resolution(cfg: Any, names: Sequence[str], particles_across: int = 10) -> str | None:
+    """Cross-check that the spacing resolves the smallest of some geometry lengths.
+
+    Parameters
+    ----------
+    cfg : Config
+    names : sequence of str
+        Geometry keys (without ``geometry.``) that are lengths in m.
+    particles_across : int
+        The spacing must be at most ``min(lengths) / particles_across``.
+
+    Returns
+    -------
+    str or None
+        The error message, or None when the spacing is fine.
+    """
+    smallest = min(getattr(cfg.geometry, n) for n in names)
+    limit = smallest / particles_across
+    dx = cfg.spacing_m
+    if dx <= limit * (1.0 + 1e-9):
+        return None
+    if dx >= smallest:
+        why = f"larger than the domain (smallest geometry length {_num(smallest)} m)"
+    else:
+        why = (f"too coarse for the domain (smallest geometry length {_num(smallest)} m, "
+               f"at least {particles_across} particles across)")
+    return f"spacing_m = {_show(dx)}: {why}; must be at most {_num(limit)} m"
+
+
+def _check_periodic(cfg: Any, names: Sequence[str]) -> str | None:
+    """A periodic length must hold two kernel supports (2 x 2h), so that a particle
+    never meets its own periodic image inside its support (minimum image)."""
+    need = 2.0 * 2.0 * cfg.h_over_dx * cfg.spacing_m
+    for n in names:
+        length = getattr(cfg.geometry, n)
+        if length < need * (1.0 - 1e-9):
+            return (f"geometry.{n} = {_show(length)}: a periodic length must be at least two "
+                    f"kernel supports, 4 h = {_num(need)} m at spacing_m = {_show(cfg.spacing_m)}, "
+                    f"h_over_dx = {_show(cfg.h_over_dx)}")
+    return None
+
+
+def _length(key: str, default: float, doc: str) -> Param:
+    return Param(key, float, default, "m", doc, min=0.0, min_inclusive=False)
+
+
+def _check_hydrostatic(cfg: Any) -> str | None:
+    return check_resolution(cfg, ["column_height_m", "box_width_m"])
+
+
+def _check_poiseuille(cfg: Any) -> str | None:
+    return (check_resolution(cfg, ["half_width_m"])
+            or _check_periodic(cfg, ["length_m", "depth_m"]))
+
+
+def _check_dam_break(cfg: Any) -> str | None:
+    g = cfg.geometry
+    if not g.column_width_m < g.tank_length_m:
+        return (f"geometry.column_width_m = {_show(g.column_width_m)}: must be smaller than "
+                f"geometry.tank_length_m = {_show(g.tank_length_m)} (the column stands in the tank)")
+    return check_resolution(cfg, ["column_width_m", "column_height_m", "tank_length_m", "tank_depth_m"])
+
+
+register_case(
+    "hydrostatic",
+    "a column of fluid at rest in a box; base pressure against rho*g*H",
+    [_length("column_height_m", 0.2, "height H of the fluid column"),
+     _length("box_width_m", 0.1, "width of the square box")],
+    {"fluid.viscosity_pa_s": 1.0, "fluid.yield_stress_pa": 0.0, "end_time_s": 1.0,
+     "spacing_m": 0.01, "fluid.density_kg_m3": 1000.0},
+    check=_check_hydrostatic,
+)
+
+register_case(
+    "poiseuille-bingham",
+    "plane channel between plates at y = +-H, periodic along x, driven by a body force; "
+    "Bingham profile of REFERENCES.md",
+    [_length("half_width_m", 0.05, "half-width H of the channel (plates at y = +-H)"),
+     _length("length_m", 0.05, "periodic length along x"),
+     _length("depth_m", 0.03, "periodic extent along z"),
+     Param("geometry.body_force_m_s2", float, 1.0, "m/s^2", "body force per unit mass along x",
+           min=0.0, min_inclusive=False)],
+    {"gravity_m_s2": (0.0, 0.0, 0.0), "fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 1.0,
+     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.005, "end_time_s": 2.0},
+    check=_check_poiseuille,
+)
+
+register_case(
+    "dam-break",
+    "Martin & Moyce water column collapse, n^2 = 2; surge front Z/a against T = t sqrt(2g/a)",
+    [_length("column_width_m", 0.1, "width a of the water column"),
+     _length("column_height_m", 0.2, "height of the water column (n^2 a)"),
+     _length("tank_length_m", 0.6, "length of the tank along x"),
+     _length("tank_depth_m", 0.05, "extent of the tank across, along y")],
+    {"fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 1e-3, "fluid.yield_stress_pa": 0.0,
+     "spacing_m": 0.005, "end_time_s": 0.25},
+    check=_check_dam_break,
+)

@@ -1,0 +1,224 @@
+r"""One step of projection ISPH for the regularised Bingham fluid.
+
+The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
+
+1. neighbours: halo of width 2h, CSR neighbour lists of owned + ghost particles, free
+   surface from div r (Lee et al. 2008);
+2. rheology: shear rate from the corrected velocity gradient, apparent Bingham
+   viscosity (:mod:`parsph.rheology`);
+3. viscous predictor, implicit:
+   :math:`\rho (u^* - u^n)/\Delta t = \nabla\cdot(\eta\nabla u^*) + \rho g`,
+   written as the SPD system
+   :math:`m_i u^*_i + \Delta t \sum_j c_{ij} (u^*_i - u^*_j) = m_i (u^n_i + \Delta t g)`
+   with the Morris weights :math:`c_{ij}` (:func:`parsph.operators.laplacian_weights`);
+   wall velocities are known values (no-slip) or uncoupled (slip). One distributed CG
+   solves the three components together;
+4. pressure Poisson equation :math:`\nabla\cdot(\nabla p/\rho) = \nabla\cdot u^*/\Delta t`,
+   SPD after p = 0 on free-surface fluid particles; wall particles carry unknown
+   pressures, which gives the wall its pressure. Distributed CG, warm-started;
+5. corrector :math:`u^{n+1} = u^* - \Delta t \nabla p / \rho` with the corrected
+   gradient (Bonet & Lok 1999);
+6. advection :math:`x^{n+1} = x^n + \Delta t u^{n+1}`, then particle shifting against
+   volume drift and clumping (Lind et al. 2012), away from the free surface;
+7. migration of the particles to their new owners.
+
+The physics asks the :class:`decomposition.Distributor` for halos and reductions and
+never calls MPI itself.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from decomposition import Distributor, ParticleSet
+
+from . import operators as op
+from .kinds import WALL
+from .neighbours import build_neighbours
+from .rheology import apparent_viscosity
+
+#: |grad C| h above which a particle is on the free surface: about 0.43 to 0.64 on a
+#: flat surface, at a corner and at an edge beside a wall; below 0.04 one layer in
+FREE_SURFACE_GRADIENT = 0.2
+
+#: the fields a ghost needs for every pass of a step
+GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta"]
+
+
+@dataclass(frozen=True)
+class Physics:
+    """The numbers the step needs, in SI units, derived once from the configuration."""
+
+    dx: float                 # particle spacing, m
+    h: float                  # smoothing length, m (support 2h)
+    gravity: tuple            # body force per unit mass, m/s^2
+    eta: float                # plastic viscosity, Pa s
+    tau0: float               # yield stress, Pa
+    m_reg: float              # Bingham regularisation m, s
+    eta_cap: float            # cap on the apparent viscosity, Pa s (0: none)
+    slip_walls: bool
+    free_surface_threshold: float
+    shifting: float           # Lind et al. A (dimensionless)
+    pressure_rtol: float
+    viscous_rtol: float
+    cg_maxiter: int
+    cfl: float
+    dt_max: float
+
+
+@dataclass
+class StepReport:
+    dt: float
+    pressure_iterations: int
+    viscous_iterations: int
+    pressure_residual: float
+    viscous_residual: float
+    free_surface: int
+    max_speed: float
+
+
+class CGFailure(RuntimeError):
+    pass
+
+
+def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float) -> float:
+    r"""dt = min(CFL h / |u|_max, 0.25 sqrt(h/|g|), dt_max, time remaining), reduced over
+    all ranks (the body-force limit of Monaghan 1992)."""
+    speed = np.sqrt((ps["v"] ** 2).sum(axis=1)) if len(ps) else np.zeros(0)
+    vmax = dist.max(speed, empty=0.0)
+    dt = ph.dt_max
+    if vmax > 0:
+        dt = min(dt, ph.cfl * ph.h / vmax)
+    g = float(np.linalg.norm(ph.gravity))
+    if g > 0:
+        dt = min(dt, 0.25 * np.sqrt(ph.h / g))
+    return min(dt, remaining)
+
+
+def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[ParticleSet, StepReport]:
+    """Advance the owned particles ``ps`` by ``dt``; returns the new owned set."""
+    n = len(ps)
+    h, support = ph.h, 2.0 * ph.h
+
+    # 1. neighbours and free surface
+    dist.build_halo(ps, support)
+    gh = dist.ghosts(ps, GHOST_FIELDS)
+    xa = np.concatenate([ps["x"], gh["x"]])
+    vol_a = np.concatenate([ps["vol"], gh["vol"]])
+    rho_a = np.concatenate([ps["rho"], gh["rho"]])
+    kind_a = np.concatenate([ps["kind"], gh["kind"]])
+    off, idx, _dist = build_neighbours(xa, support, n)
+    divr = op.divergence_of_position(off, idx, xa, vol_a, h)
+    gc = op.concentration_gradient(off, idx, xa, vol_a, h, ph.dx)
+    gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
+    wall = ps["kind"] == WALL
+    # div r alone misses surface particles beside a wall that rises above the fluid
+    # (the wall fills their support); a lopsided support (|grad C| h large) finds them
+    free = ((divr < ph.free_surface_threshold) | (gc_h > FREE_SURFACE_GRADIENT)) & ~wall
+    corr = op.correction_matrices(off, idx, xa, vol_a, h)
+
+    # 2. rheology from the velocity at the start of the step (lagged, Picard)
+    v_a = np.concatenate([ps["v"], gh["v"]])
+    grad = op.velocity_gradient(off, idx, xa, v_a, vol_a, corr, h)
+    gdot = op.shear_rate(grad)
+    eta = apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap)
+    ps["gdot"], ps["eta"] = gdot, eta
+    eta_a = np.concatenate([eta, dist.refresh(eta)])
+
+    # 3. implicit viscous predictor
+    v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a)
+
+    # 4. pressure Poisson equation
+    vs_a = np.concatenate([v_star, dist.refresh(v_star)])
+    div = op.divergence(off, idx, xa, vs_a, vol_a, h)
+    p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, div, free)
+    ps["p"] = p
+    ps["free_surface"] = free.astype(np.int8)
+
+    # 5. corrector
+    p_a = np.concatenate([p, dist.refresh(p)])
+    gp = op.gradient(off, idx, xa, p_a, vol_a, corr, h)
+    moving = ~wall
+    v_new = ps["v"].copy()
+    v_new[moving] = v_star[moving] - dt * gp[moving] / ps["rho"][moving, None]
+
+    # 6. advection and shifting
+    x_new = ps["x"] + dt * v_new
+    if ph.shifting > 0:
+        speed = np.sqrt((v_new ** 2).sum(axis=1))
+        # near the free surface the concentration gradient is the surface itself
+        interior = moving & ~free & (gc_h < 0.5 * FREE_SURFACE_GRADIENT)
+        x_new[interior] -= (ph.shifting * h * dt * speed[interior])[:, None] * gc[interior]
+    ps["x"], ps["v"] = x_new, v_new
+
+    report = StepReport(dt, pre.iterations, vis.iterations, pre.residual, vis.residual,
+                        dist.count(int(free.sum())),
+                        dist.max(np.sqrt((v_new ** 2).sum(axis=1)), empty=0.0))
+    # 7. migration
+    return dist.migrate(ps), report
+
+
+def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a):
+    n = len(ps)
+    c = op.laplacian_weights(off, idx, xa, vol_a, eta_a, ph.h, False)
+    unknown_a = kind_a != WALL
+    if ph.slip_walls:
+        row = np.repeat(np.arange(n), np.diff(off))
+        c = np.where(unknown_a[row] & unknown_a[idx], c, 0.0)
+    unknown = unknown_a[:n]
+    mass = ps["m"]
+    diag = op.assemble_diagonal(off, c, dt, mass, unknown)
+    g = np.asarray(ph.gravity, dtype=np.float64)
+    rhs = mass[:, None] * ps["v"]
+    rhs[unknown] += dt * mass[unknown, None] * g
+    rhs += op.known_coupling(off, idx, c, dt, unknown_a, v_a)
+    out = np.empty((n, 3))
+
+    def matvec(u_all):
+        op.masked_matvec(off, idx, c, dt, diag, unknown_a, u_all, out)
+        return out.copy()
+
+    res = dist.cg(matvec, rhs, precond=(1.0 / diag)[:, None], x0=ps["v"],
+                  rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
+    if not res.converged:
+        raise CGFailure(f"viscous CG did not converge in {res.iterations} iterations "
+                        f"(relative residual {res.residual:.2e})")
+    return res.x, res
+
+
+def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, div, free):
+    n = len(ps)
+    c = op.laplacian_weights(off, idx, xa, vol_a, 1.0 / rho_a, ph.h, True)
+    # Walls are not a conductor: with wall-wall couplings the pressure flux of the fluid
+    # would leak through the wall and exit at the free surface beside it (the base
+    # pressure then falls by the share of wall in the cross-section). Coupled only to
+    # the fluid, a wall particle takes the fluid's pressure plus the jump that the
+    # velocity it stops imposes (the wall's Neumann condition, in effect).
+    row = np.repeat(np.arange(n), np.diff(off))
+    c = np.where((kind_a[row] == WALL) & (kind_a[idx] == WALL), 0.0, c)
+    lonely = (ps["kind"] == WALL) & (np.bincount(row, weights=c, minlength=n) == 0.0)
+    unknown = ~free & ~lonely
+    unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])
+    diag = op.assemble_diagonal(off, c, 1.0, np.where(unknown, 0.0, 1.0), unknown)
+    rhs = np.where(unknown, -ps["vol"] * div / dt, 0.0)
+    closed = dist.count(int(free.sum())) == 0
+    if closed:
+        # no Dirichlet row anywhere: the Laplacian's null space is the constant, so make
+        # the right-hand side orthogonal to it (Neumann problem)
+        rhs -= dist.sum(rhs.sum()) / dist.count(n)
+    out = np.empty((n, 1))
+
+    def matvec(p_all):
+        op.masked_matvec(off, idx, c, 1.0, diag, unknown_a, p_all.reshape(-1, 1), out)
+        return out[:, 0].copy()
+
+    x0 = np.where(unknown, ps["p"], 0.0)
+    res = dist.cg(matvec, rhs, precond=1.0 / diag, x0=x0, rtol=ph.pressure_rtol, maxiter=ph.cg_maxiter)
+    if not res.converged:
+        raise CGFailure(f"pressure CG did not converge in {res.iterations} iterations "
+                        f"(relative residual {res.residual:.2e})")
+    p = res.x
+    if closed:
+        p = p - dist.sum(p.sum()) / dist.count(n)
+    return p, res

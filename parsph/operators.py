@@ -1,0 +1,292 @@
+r"""SPH pair sums over CSR neighbour lists (numba).
+
+Every function is a plain loop over the owned particles ``i`` and their neighbours
+``j = indices[offsets[i]:offsets[i+1]]`` (owned or ghost), with the vocabulary
+``r_ij = x_i - x_j``, ``F_ij = F(|r_ij|)`` so that ``grad_i W_ij = r_ij F_ij``
+(:mod:`parsph.kernels`), and ``V_j = m_j / rho_j`` the particle volume.
+
+References
+----------
+- Morris, Fox & Zhu (1997), J. Comput. Phys. 136:214 -- the viscous Laplacian.
+- Cummins & Rudman (1999), J. Comput. Phys. 152:584; Shao & Lo (2003), Adv. Water
+  Resour. 26:787 -- the projection method and the pressure Laplacian.
+- Bonet & Lok (1999), Comput. Methods Appl. Mech. Eng. 180:97 -- the kernel gradient
+  correction.
+- Lind, Xu, Stansby & Rogers (2012), J. Comput. Phys. 231:1499 -- particle shifting.
+- Lee et al. (2008), J. Comput. Phys. 227:8417 -- free surface from div r.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .kernels import f_wendland, w_wendland
+
+#: eta^2 = EPS2 * h^2 keeps 1/r^2 finite in the Laplacians (Morris et al. 1997)
+EPS2 = 0.01
+
+
+@njit(cache=True)
+def divergence_of_position(offsets, indices, x, vol, h):
+    r"""div r_i = -\sum_j V_j r_ij . grad W_ij: 3 inside the fluid, about 1.5 at a flat
+    free surface (Lee et al. 2008)."""
+    n = len(offsets) - 1
+    out = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            dx = x[i, 0] - x[j, 0]
+            dy = x[i, 1] - x[j, 1]
+            dz = x[i, 2] - x[j, 2]
+            r = np.sqrt(dx * dx + dy * dy + dz * dz)
+            acc -= vol[j] * r * r * f_wendland(r, h)
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def kernel_density(offsets, indices, dist, mass, h):
+    r"""rho_i = \sum_j m_j W_ij (the particle itself included)."""
+    n = len(offsets) - 1
+    out = np.empty(n)
+    w0 = w_wendland(0.0, h)
+    for i in range(n):
+        acc = mass[i] * w0
+        for k in range(offsets[i], offsets[i + 1]):
+            acc += mass[indices[k]] * w_wendland(dist[k], h)
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def correction_matrices(offsets, indices, x, vol, h):
+    r"""L_i = (\sum_j V_j (x_j - x_i) \otimes grad W_ij)^{-1} (Bonet & Lok 1999), so that
+    a corrected gradient is exact for linear fields. Where the sum is nearly singular
+    (a particle with few neighbours) L_i is the identity."""
+    n = len(offsets) - 1
+    out = np.zeros((n, 3, 3))
+    m = np.empty((3, 3))
+    for i in range(n):
+        m[:, :] = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2]
+            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            f = vol[j] * f_wendland(r, h)
+            # (x_j - x_i)_a (r_ij F)_b = -d_a d_b F
+            m[0, 0] -= d0 * d0 * f
+            m[0, 1] -= d0 * d1 * f
+            m[0, 2] -= d0 * d2 * f
+            m[1, 1] -= d1 * d1 * f
+            m[1, 2] -= d1 * d2 * f
+            m[2, 2] -= d2 * d2 * f
+        m[1, 0] = m[0, 1]
+        m[2, 0] = m[0, 2]
+        m[2, 1] = m[1, 2]
+        det = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+               - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+               + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+        if det > 0.05:
+            inv = 1.0 / det
+            out[i, 0, 0] = (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) * inv
+            out[i, 0, 1] = (m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]) * inv
+            out[i, 0, 2] = (m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]) * inv
+            out[i, 1, 0] = (m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]) * inv
+            out[i, 1, 1] = (m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]) * inv
+            out[i, 1, 2] = (m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]) * inv
+            out[i, 2, 0] = (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]) * inv
+            out[i, 2, 1] = (m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]) * inv
+            out[i, 2, 2] = (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) * inv
+        else:
+            out[i, 0, 0] = 1.0
+            out[i, 1, 1] = 1.0
+            out[i, 2, 2] = 1.0
+    return out
+
+
+@njit(cache=True)
+def velocity_gradient(offsets, indices, x, v, vol, corr, h):
+    r"""G_i[a, b] = dv_a/dx_b = \sum_j V_j (v_j - v_i)_a (L_i grad W_ij)_b."""
+    n = len(offsets) - 1
+    out = np.zeros((n, 3, 3))
+    for i in range(n):
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2]
+            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            f = vol[j] * f_wendland(r, h)
+            g0 = corr[i, 0, 0] * d0 + corr[i, 0, 1] * d1 + corr[i, 0, 2] * d2
+            g1 = corr[i, 1, 0] * d0 + corr[i, 1, 1] * d1 + corr[i, 1, 2] * d2
+            g2 = corr[i, 2, 0] * d0 + corr[i, 2, 1] * d1 + corr[i, 2, 2] * d2
+            for a in range(3):
+                dv = (v[j, a] - v[i, a]) * f
+                out[i, a, 0] += dv * g0
+                out[i, a, 1] += dv * g1
+                out[i, a, 2] += dv * g2
+    return out
+
+
+@njit(cache=True)
+def shear_rate(grad):
+    r"""gdot = sqrt(2 D:D), D = (G + G^T)/2, the second invariant of the strain rate."""
+    n = grad.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for a in range(3):
+            for b in range(3):
+                d = 0.5 * (grad[i, a, b] + grad[i, b, a])
+                s += d * d
+        out[i] = np.sqrt(2.0 * s)
+    return out
+
+
+@njit(cache=True)
+def laplacian_weights(offsets, indices, x, vol, coef, h, harmonic):
+    r"""Pair weights c_ij = V_i V_j k_ij |F~_ij| of a symmetric SPH Laplacian, with
+    F~ = F r^2 / (r^2 + EPS2 h^2) and k_ij = coef_i + coef_j (arithmetic, the viscous
+    operator of Morris et al. with coef = eta) or 4 coef_i coef_j / (coef_i + coef_j)
+    (``harmonic``; with coef = 1/rho this is the pressure operator 2 * 2/(rho_i + rho_j)
+    of Shao & Lo written for 1/rho).
+
+    ``sum_j c_ij (u_i - u_j) = -V_i (div k grad u)_i`` approximately.
+    """
+    out = np.empty(len(indices))
+    n = len(offsets) - 1
+    e2 = EPS2 * h * h
+    for i in range(n):
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2]
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            f = -f_wendland(np.sqrt(r2), h) * r2 / (r2 + e2)
+            if harmonic:
+                kk = 4.0 * coef[i] * coef[j] / (coef[i] + coef[j])
+            else:
+                kk = coef[i] + coef[j]
+            out[k] = vol[i] * vol[j] * kk * f
+    return out
+
+
+@njit(cache=True)
+def assemble_diagonal(offsets, weights, scale, base, unknown):
+    r"""diag_i = base_i + scale * \sum_j c_ij for unknowns, base_i for known rows."""
+    n = len(offsets) - 1
+    out = np.empty(n)
+    for i in range(n):
+        if unknown[i]:
+            acc = 0.0
+            for k in range(offsets[i], offsets[i + 1]):
+                acc += weights[k]
+            out[i] = base[i] + scale * acc
+        else:
+            out[i] = base[i]
+    return out
+
+
+@njit(cache=True)
+def masked_matvec(offsets, indices, weights, scale, diag, unknown, u, out):
+    r"""out_i = diag_i u_i - scale \sum_{j unknown} c_ij u_j for unknown rows i, and
+    diag_i u_i for known rows: the system after the known values are moved to the
+    right-hand side (symmetric whenever c is). ``u`` has shape (n_all, k)."""
+    n = len(offsets) - 1
+    kdim = u.shape[1]
+    for i in range(n):
+        for c in range(kdim):
+            out[i, c] = diag[i] * u[i, c]
+        if unknown[i]:
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
+                if unknown[j]:
+                    w = scale * weights[k]
+                    for c in range(kdim):
+                        out[i, c] -= w * u[j, c]
+
+
+@njit(cache=True)
+def known_coupling(offsets, indices, weights, scale, unknown, u_known):
+    r"""rhs_i += scale \sum_{j known} c_ij u_j for the unknown rows i."""
+    n = len(offsets) - 1
+    kdim = u_known.shape[1]
+    out = np.zeros((n, kdim))
+    for i in range(n):
+        if unknown[i]:
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
+                if not unknown[j]:
+                    for c in range(kdim):
+                        out[i, c] += scale * weights[k] * u_known[j, c]
+    return out
+
+
+@njit(cache=True)
+def divergence(offsets, indices, x, v, vol, h):
+    r"""(div v)_i = \sum_j V_j (v_j - v_i) . grad W_ij."""
+    n = len(offsets) - 1
+    out = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2]
+            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            f = vol[j] * f_wendland(r, h)
+            acc += f * ((v[j, 0] - v[i, 0]) * d0 + (v[j, 1] - v[i, 1]) * d1 + (v[j, 2] - v[i, 2]) * d2)
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def gradient(offsets, indices, x, p, vol, corr, h):
+    r"""(grad p)_i = L_i \sum_j V_j (p_j - p_i) grad W_ij: exact for linear p where
+    the correction L_i is available."""
+    n = len(offsets) - 1
+    out = np.zeros((n, 3))
+    for i in range(n):
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2]
+            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            f = vol[j] * (p[j] - p[i]) * f_wendland(r, h)
+            a0 += f * d0
+            a1 += f * d1
+            a2 += f * d2
+        for c in range(3):
+            out[i, c] = corr[i, c, 0] * a0 + corr[i, c, 1] * a1 + corr[i, c, 2] * a2
+    return out
+
+
+@njit(cache=True)
+def concentration_gradient(offsets, indices, x, vol, h, dx):
+    r"""grad C_i = \sum_j V_j (1 + 0.2 (W_ij / W(dx))^4) grad W_ij, the particle
+    concentration gradient of Lind et al. (2012) with their anti-clumping term."""
+    n = len(offsets) - 1
+    out = np.zeros((n, 3))
+    wdx = w_wendland(dx, h)
+    for i in range(n):
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2]
+            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            q = w_wendland(r, h) / wdx
+            f = vol[j] * (1.0 + 0.2 * q * q * q * q) * f_wendland(r, h)
+            out[i, 0] += f * d0
+            out[i, 1] += f * d1
+            out[i, 2] += f * d2
+    return out

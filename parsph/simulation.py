@@ -1,0 +1,142 @@
+"""Running a case: build, step to the end time, write the summary and the final state."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from decomposition import Distributor, ParticleSet
+
+from . import __version__
+from . import operators as op
+from .cases import BUILDERS
+from .isph import Physics, step, time_step
+from .kinds import FLUID, WALL
+from .neighbours import build_neighbours
+
+
+def physics_from_config(cfg) -> Physics:
+    s = cfg.solver
+    return Physics(
+        dx=cfg.spacing_m, h=cfg.h_over_dx * cfg.spacing_m, gravity=tuple(cfg.gravity_m_s2),
+        eta=cfg.fluid.viscosity_pa_s, tau0=cfg.fluid.yield_stress_pa, m_reg=cfg.fluid.regularisation_s,
+        eta_cap=cfg.fluid.viscosity_cap_pa_s, slip_walls=cfg.walls.slip,
+        free_surface_threshold=s.free_surface_threshold, shifting=s.shifting,
+        pressure_rtol=s.pressure_rtol, viscous_rtol=s.viscous_rtol, cg_maxiter=s.cg_maxiter,
+        cfl=s.cfl, dt_max=s.dt_max_s,
+    )
+
+
+def initial_particles(cfg, comm):
+    """The case's particles, each rank keeping those in its share of the box."""
+    case = BUILDERS[cfg.case]
+    box, fields = case.setup(cfg)
+    dist = Distributor(box, axis=cfg.parallel.axis, comm=comm,
+                       rebalance_threshold=cfg.parallel.rebalance_threshold)
+    # every rank builds the same global set and keeps an even share of it by id;
+    # migration then sends each particle to its slab owner
+    n = len(fields["id"])
+    mine = slice(comm.rank * n // comm.size, (comm.rank + 1) * n // comm.size)
+    ps = dist.migrate(ParticleSet({k: v[mine] for k, v in fields.items()}))
+    ps, _ = dist.rebalance(ps, force=True)
+    return case, dist, ps, n
+
+
+def mean_interior_density(ps: ParticleSet, dist: Distributor, ph: Physics) -> float:
+    """The mean kernel density sum_j m_j W_ij over fluid particles with a full kernel
+    support (div r > 2.9), relative to their reference density: a volume-drift gauge."""
+    dist.build_halo(ps, 2 * ph.h)
+    gh = dist.ghosts(ps, ["x", "m", "vol"])
+    xa = np.concatenate([ps["x"], gh["x"]])
+    off, idx, r = build_neighbours(xa, 2 * ph.h, len(ps))
+    vol_a = np.concatenate([ps["vol"], gh["vol"]])
+    divr = op.divergence_of_position(off, idx, xa, vol_a, ph.h)
+    rho = op.kernel_density(off, idx, r, np.concatenate([ps["m"], gh["m"]]), ph.h)
+    sel = (ps["kind"] != WALL) & (divr > 2.9)
+    return dist.sum((rho[sel] / ps["rho"][sel]).sum()) / max(dist.count(int(sel.sum())), 1)
+
+
+def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
+    """Run ``cfg`` to its end time; write ``out/summary.json`` and ``out/final_state.h5``.
+    Returns the summary (on every rank)."""
+    out = Path(out)
+    if comm.rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    comm.Barrier()
+    quiet = cfg.output.quiet or comm.rank != 0
+    case, dist, ps, n_total = initial_particles(cfg, comm)
+    ph = physics_from_config(cfg)
+    rho0 = mean_interior_density(ps, dist, ph)
+    t, steps = 0.0, 0
+    p_iters, v_iters = [], []
+    t0 = time.perf_counter()
+    last_print = t0
+    while t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0 or steps < cfg.solver.max_steps):
+        dt = time_step(ps, dist, ph, cfg.end_time_s - t)
+        ps, rep = step(ps, dist, ph, dt)
+        t += dt
+        steps += 1
+        p_iters.append(rep.pressure_iterations)
+        v_iters.append(rep.viscous_iterations)
+        if steps % 20 == 0:
+            ps, _ = dist.rebalance(ps)
+        now = time.perf_counter()
+        if not quiet and (now - last_print > 5.0 or steps == 1):
+            last_print = now
+            done = t / cfg.end_time_s
+            eta_s = (now - t0) * (1 - done) / max(done, 1e-12)
+            print(f"[parsph] t = {t:.4f} s ({100 * done:.1f}%), step {steps}, dt = {dt:.2e} s, "
+                  f"CG p/v = {rep.pressure_iterations}/{rep.viscous_iterations}, "
+                  f"|u|max = {rep.max_speed:.3g} m/s, wall {now - t0:.1f} s, ~{eta_s:.0f} s left",
+                  flush=True)
+    wall = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
+    drift = rho0 / mean_interior_density(ps, dist, ph) - 1.0
+    n_fluid = dist.count(int((ps["kind"] != WALL).sum()))
+    summary = {
+        "case": cfg.case,
+        "parsph_version": __version__,
+        "particles": n_total,
+        "fluid_particles": n_fluid,
+        "fibres": 0,
+        "ranks": comm.size,
+        "steps": steps,
+        "simulated_time_s": t,
+        "wall_time_s": wall,
+        "particle_steps_per_s": n_total * steps / wall if wall > 0 else 0.0,
+        "pressure_cg_iterations_mean": float(np.mean(p_iters)) if p_iters else 0.0,
+        "pressure_cg_iterations_max": int(np.max(p_iters)) if p_iters else 0,
+        "viscous_cg_iterations_mean": float(np.mean(v_iters)) if v_iters else 0.0,
+        "viscous_cg_iterations_max": int(np.max(v_iters)) if v_iters else 0,
+        "volume_drift": drift,
+        "spacing_m": cfg.spacing_m,
+    }
+    summary.update(case.metrics(ps, dist, cfg))
+    summary["config"] = cfg.to_dict()
+    if comm.rank == 0:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_final_state(out / "final_state.h5", ps, n_total, comm)
+    return summary
+
+
+FINAL_FIELDS = {"x": "m", "v": "m/s", "p": "Pa", "eta": "Pa s", "gdot": "1/s", "kind": "",
+                "free_surface": "", "m": "kg", "rho": "kg/m3"}
+
+
+def write_final_state(path: Path, ps: ParticleSet, n_total: int, comm: MPI.Comm) -> None:
+    """The owned particles of every rank, written collectively by global id (row k holds
+    the particle with id k), so the file does not depend on the rank count."""
+    import h5py
+
+    order = np.argsort(ps.ids)
+    ids = ps.ids[order]
+    with h5py.File(path, "w", driver="mpio", comm=comm) as f:
+        for name, unit in FINAL_FIELDS.items():
+            a = ps[name][order]
+            d = f.create_dataset(name, shape=(n_total,) + a.shape[1:], dtype=a.dtype)
+            d.attrs["unit"] = unit
+            with d.collective:
+                d[ids] = a if len(ids) else a
+        f.attrs["parsph_version"] = __version__

@@ -1,0 +1,75 @@
+"""SPH operators on a lattice and the Bingham law, against exact answers."""
+import numpy as np
+import pytest
+
+from parsph import operators as op
+from parsph.geometry import lattice, wall_shell
+from parsph.neighbours import build_neighbours
+from parsph.rheology import apparent_viscosity, stress
+
+DX = 0.1
+H = 1.3 * DX
+
+
+@pytest.fixture(scope="module")
+def cube():
+    x = lattice((0, 0, 0), (1.2, 1.2, 1.2), DX)
+    off, idx, r = build_neighbours(x, 2 * H, len(x))
+    vol = np.full(len(x), DX ** 3)
+    centre = np.linalg.norm(x - 0.6, axis=1) < 0.25  # full kernel support
+    return x, off, idx, r, vol, centre
+
+
+def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
+    x, off, idx, r, vol, centre = cube
+    corr = op.correction_matrices(off, idx, x, vol, H)
+    p = 3.0 * x[:, 0] - 2.0 * x[:, 1] + 0.5 * x[:, 2]
+    g = op.gradient(off, idx, x, p, vol, corr, H)
+    # exact wherever the correction is on: inside, on faces and edges; corners (an
+    # eighth of a support) fall back to the plain gradient
+    on = ~np.all(np.isclose(corr, np.eye(3)), axis=(1, 2)) | centre
+    assert on.sum() > 0.95 * len(x)
+    assert np.allclose(g[on], [3.0, -2.0, 0.5], atol=1e-10)
+    v = np.stack([2 * x[:, 0], -x[:, 1], 4 * x[:, 2] + x[:, 0]], axis=1)
+    grad = op.velocity_gradient(off, idx, x, v, vol, corr, H)
+    assert np.allclose(grad[on], [[2, 0, 0], [0, -1, 0], [1, 0, 4]], atol=1e-10)
+    # uncorrected divergence: exact for linear v up to the lattice kernel-sum error
+    d = op.divergence(off, idx, x, v, vol, H)
+    assert np.allclose(d[centre], 5.0, rtol=0.03)
+    # simple shear u = (gdot y, 0, 0): gdot = |gdot|
+    s = op.shear_rate(op.velocity_gradient(off, idx, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H))
+    assert np.allclose(s[on], 7.0, atol=1e-9)
+
+
+def test_laplacian_of_a_quadratic_and_free_surface_marker(cube):
+    x, off, idx, r, vol, centre = cube
+    coef = np.full(len(x), 0.5)
+    c = op.laplacian_weights(off, idx, x, vol, coef, H, False)
+    u = x[:, 0] ** 2 + 2 * x[:, 2] ** 2  # laplacian 6, k = 0.5 + 0.5 = 1 -> div(k grad u) = 6 * 0.5
+    row = np.repeat(np.arange(len(x)), np.diff(off))
+    lap = -np.bincount(row, weights=c * (u[row] - u[idx]), minlength=len(x)) / vol
+    assert np.allclose(lap[centre], 3.0, rtol=0.05)
+    divr = op.divergence_of_position(off, idx, x, vol, H)
+    assert np.all(divr[centre] > 2.9)
+    top_face = (x[:, 2] > 1.15) & (np.abs(x[:, 0] - 0.6) < 0.2) & (np.abs(x[:, 1] - 0.6) < 0.2)
+    assert np.all(divr[top_face] < 2.2)
+
+
+def test_apparent_bingham_viscosity():
+    gdot = np.array([0.0, 1e-12, 1e-6, 1e-3, 1.0, 100.0])
+    eta, tau0, m = 40.0, 16.0, 1e5
+    e = apparent_viscosity(gdot, eta, tau0, m, 0.0)
+    assert e[0] == pytest.approx(eta + m * tau0)  # 1.6e6 Pa s at rest
+    assert np.allclose(e[2:] * gdot[2:], stress(gdot[2:], eta, tau0, m), rtol=1e-12)
+    assert e[-1] == pytest.approx(eta + tau0 / 100.0, rel=1e-12)
+    capped = apparent_viscosity(gdot, eta, tau0, m, 1e4)
+    assert capped.max() == 1e4 and capped[-1] == e[-1]
+
+
+def test_wall_shell_wraps_the_fluid_lattice():
+    fluid = lattice((0, 0, 0), (0.3, 0.2, 0.4), DX)
+    wall = wall_shell((0, 0, 0), (0.3, 0.2, 0.4), DX, 3)
+    assert len(fluid) == 3 * 2 * 4
+    assert len(wall) == 9 * 8 * 7 - 3 * 2 * 4  # open top: no lid
+    both = np.concatenate([fluid, wall])
+    assert len(np.unique(np.round(both / DX, 6), axis=0)) == len(both)
