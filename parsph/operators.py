@@ -26,6 +26,15 @@ from .kernels import f_wendland, w_wendland
 EPS2 = 0.01
 
 
+@njit(cache=True, inline="always")
+def separation(x, i, j):
+    """r_ij = x_i - x_j and its length, as (dx, dy, dz, r)."""
+    d0 = x[i, 0] - x[j, 0]
+    d1 = x[i, 1] - x[j, 1]
+    d2 = x[i, 2] - x[j, 2]
+    return d0, d1, d2, np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
 @njit(cache=True)
 def divergence_of_position(offsets, indices, x, vol, h):
     r"""div r_i = -\sum_j V_j r_ij . grad W_ij: 3 inside the fluid, about 1.5 at a flat
@@ -36,10 +45,7 @@ def divergence_of_position(offsets, indices, x, vol, h):
         acc = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            dx = x[i, 0] - x[j, 0]
-            dy = x[i, 1] - x[j, 1]
-            dz = x[i, 2] - x[j, 2]
-            r = np.sqrt(dx * dx + dy * dy + dz * dz)
+            r = separation(x, i, j)[3]
             acc -= vol[j] * r * r * f_wendland(r, h)
         out[i] = acc
     return out
@@ -71,10 +77,7 @@ def correction_matrices(offsets, indices, x, vol, h):
         m[:, :] = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2]
-            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            d0, d1, d2, r = separation(x, i, j)
             f = vol[j] * f_wendland(r, h)
             # (x_j - x_i)_a (r_ij F)_b = -d_a d_b F
             m[0, 0] -= d0 * d0 * f
@@ -115,10 +118,7 @@ def velocity_gradient(offsets, indices, x, v, vol, corr, h):
     for i in range(n):
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2]
-            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            d0, d1, d2, r = separation(x, i, j)
             f = vol[j] * f_wendland(r, h)
             g0 = corr[i, 0, 0] * d0 + corr[i, 0, 1] * d1 + corr[i, 0, 2] * d2
             g1 = corr[i, 1, 0] * d0 + corr[i, 1, 1] * d1 + corr[i, 1, 2] * d2
@@ -162,10 +162,8 @@ def laplacian_weights(offsets, indices, x, vol, coef, h, harmonic):
     for i in range(n):
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2]
-            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            r = separation(x, i, j)[3]
+            r2 = r * r
             f = -f_wendland(np.sqrt(r2), h) * r2 / (r2 + e2)
             if harmonic:
                 kk = 4.0 * coef[i] * coef[j] / (coef[i] + coef[j])
@@ -235,10 +233,7 @@ def divergence(offsets, indices, x, v, vol, h):
         acc = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2]
-            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            d0, d1, d2, r = separation(x, i, j)
             f = vol[j] * f_wendland(r, h)
             acc += f * ((v[j, 0] - v[i, 0]) * d0 + (v[j, 1] - v[i, 1]) * d1 + (v[j, 2] - v[i, 2]) * d2)
         out[i] = acc
@@ -257,10 +252,7 @@ def gradient(offsets, indices, x, p, vol, corr, h):
         a2 = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2]
-            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            d0, d1, d2, r = separation(x, i, j)
             f = vol[j] * (p[j] - p[i]) * f_wendland(r, h)
             a0 += f * d0
             a1 += f * d1
@@ -280,10 +272,7 @@ def concentration_gradient(offsets, indices, x, vol, h, dx):
     for i in range(n):
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2]
-            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            d0, d1, d2, r = separation(x, i, j)
             q = w_wendland(r, h) / wdx
             f = vol[j] * (1.0 + 0.2 * q * q * q * q) * f_wendland(r, h)
             out[i, 0] += f * d0

@@ -138,5 +138,5 @@ def write_final_state(path: Path, ps: ParticleSet, n_total: int, comm: MPI.Comm)
             d = f.create_dataset(name, shape=(n_total,) + a.shape[1:], dtype=a.dtype)
             d.attrs["unit"] = unit
             with d.collective:
-                d[ids] = a if len(ids) else a
+                d[ids] = a
         f.attrs["parsph_version"] = __version__

@@ -20,6 +20,28 @@ def mpiexec() -> str:
     raise RuntimeError("no mpiexec on PATH: run scripts/setup")
 
 
+def test_env() -> dict[str, str]:
+    """The environment of a test subprocess: one thread per rank, the checkout importable."""
+    env = dict(os.environ)
+    env.update(NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join([str(HERE.parent), str(HERE), env.get("PYTHONPATH", "")]))
+    return env
+
+
+def run_command(cmd: list[str], timeout: float = 60.0, cwd=None) -> subprocess.CompletedProcess:
+    """Run ``cmd`` in its own process group and return what it did; on a timeout kill
+    the whole group (every rank) and fail."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=test_env(), cwd=cwd, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        raise AssertionError(f"{' '.join(cmd)} timed out after {timeout} s\n{out}\n{err}")
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
 def run_mpi(script: str, nprocs: int, *args: str, timeout: float = 180.0) -> str:
     """Run ``tests/mpi/<script>`` on ``nprocs`` ranks under ``python -m mpi4py`` (so an
     exception on one rank aborts them all) and return its stdout.
@@ -27,19 +49,9 @@ def run_mpi(script: str, nprocs: int, *args: str, timeout: float = 180.0) -> str
     Fails the calling test on a non-zero exit or when the run takes longer than
     ``timeout`` seconds, killing the whole process group so nothing is left hanging.
     """
-    env = dict(os.environ)
-    env.update(NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
-               PYTHONPATH=os.pathsep.join([str(HERE.parent), str(HERE), env.get("PYTHONPATH", "")]))
     cmd = [mpiexec(), "-n", str(nprocs), sys.executable, "-m", "mpi4py",
            str(MPI_SCRIPTS / script), *map(str, args)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env, start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        raise AssertionError(f"{' '.join(cmd)} timed out after {timeout} s\n{out}\n{err}")
-    if proc.returncode != 0:
-        raise AssertionError(f"{' '.join(cmd)} exited {proc.returncode}\n--- stdout\n{out}\n--- stderr\n{err}")
-    return out
+    r = run_command(cmd, timeout)
+    if r.returncode != 0:
+        raise AssertionError(f"{' '.join(cmd)} exited {r.returncode}\n--- stdout\n{r.stdout}\n--- stderr\n{r.stderr}")
+    return r.stdout

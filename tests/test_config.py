@@ -8,10 +8,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import pickle
 import re
-import signal
 import subprocess
 import sys
 import tomllib
@@ -38,28 +36,14 @@ from parsph.config import (
     register_case,
 )
 
+from mpirun import mpiexec, run_command
+
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
-               PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]))
-    return env
-
-
 def _run(cmd: list[str], cwd: Path, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    """Run a command in its own process group; kill the whole group on timeout."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env(), cwd=cwd, start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        raise AssertionError(f"{' '.join(cmd)} timed out after {timeout} s\n{out}\n{err}")
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+    return run_command(cmd, timeout, cwd=cwd)
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -533,15 +517,9 @@ def test_cli_toml_syntax_error_subprocess(tmp_path):
     assert len(r.stderr.splitlines()) == 1
 
 
-def _mpiexec() -> str | None:
-    import shutil
-    return shutil.which("mpiexec.mpich") or shutil.which("mpiexec")
-
-
 @pytest.mark.mpi
-@pytest.mark.skipif(_mpiexec() is None, reason="no mpiexec")
 def test_cli_bad_run_under_mpiexec_two_ranks(tmp_path):
-    r = _run([_mpiexec(), "-n", "2", PYTHON, "-m", "mpi4py", "-m", "parsph.cli", "run", "hydrostatic",
+    r = _run([mpiexec(), "-n", "2", PYTHON, "-m", "mpi4py", "-m", "parsph.cli", "run", "hydrostatic",
               "--set", "fluid.viscosity_pa_s=-1"], cwd=tmp_path, timeout=60)
     assert r.returncode == 2, r.stderr
     assert r.stderr.splitlines() == [
@@ -551,9 +529,8 @@ def test_cli_bad_run_under_mpiexec_two_ranks(tmp_path):
 
 
 @pytest.mark.mpi
-@pytest.mark.skipif(_mpiexec() is None, reason="no mpiexec")
 def test_cli_config_under_mpiexec_prints_once(tmp_path):
-    r = _run([_mpiexec(), "-n", "2", PYTHON, "-m", "mpi4py", "-m", "parsph.cli", "config", "dam-break"],
+    r = _run([mpiexec(), "-n", "2", PYTHON, "-m", "mpi4py", "-m", "parsph.cli", "config", "dam-break"],
              cwd=tmp_path, timeout=60)
     assert r.returncode == 0, r.stderr
     assert config_from_dict(tomllib.loads(r.stdout)) == load_config("dam-break")
