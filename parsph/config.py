@@ -330,8 +330,12 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.free_surface_threshold", float, 2.2, "",
           "divergence of position below which a particle is on the free surface",
           min=0.0, max=3.0, min_inclusive=False, max_inclusive=False),
-    Param("solver.shifting", float, 0.01, "", "particle shifting coefficient (Lind et al. 2012)",
+    Param("solver.shifting", float, 2.0, "",
+          "particle shifting coefficient A of Lind et al. (2012), dr = -A h |u| dt grad C",
           min=0.0),
+    Param("solver.density_relaxation", float, 0.01, "",
+          "share of the density error (1 - rho/rho0) removed per step by the pressure "
+          "(stabilised ISPH, Asai et al. 2012)", min=0.0, max=1.0),
     Param("solver.max_steps", int, 0, "", "most time steps, 0 for no limit", min=0),
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
     Param("output.interval_s", float, 0.1, "s", "simulated time between snapshots",

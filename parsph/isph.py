@@ -15,7 +15,9 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
    solves the three components together;
 4. pressure Poisson equation :math:`\nabla\cdot(\nabla p/\rho) = \nabla\cdot u^*/\Delta t`,
    SPD after p = 0 on free-surface fluid particles; wall particles carry unknown
-   pressures, which gives the wall its pressure. Distributed CG, warm-started;
+   pressures, which gives the wall its pressure. A density-invariant term
+   :math:`\alpha (1 - \rho_i/\rho_0)/\Delta t^2` on the right (Asai et al. 2012) removes
+   the compression that the approximate projection leaves. Distributed CG, warm-started;
 5. corrector :math:`u^{n+1} = u^* - \Delta t \nabla p / \rho` with the corrected
    gradient (Bonet & Lok 1999);
 6. advection :math:`x^{n+1} = x^n + \Delta t u^{n+1}`, then particle shifting against
@@ -41,6 +43,9 @@ from .rheology import apparent_viscosity
 #: |grad C| h above which a particle is on the free surface: about 0.43 to 0.64 on a
 #: flat surface, at a corner and at an edge beside a wall; below 0.04 one layer in
 FREE_SURFACE_GRADIENT = 0.2
+#: div r above which a particle's support counts as full (3 exactly, 2.94 on a lattice
+#: with h = 1.3 dx; 2.3 to 2.5 at a surface edge beside a wall)
+FULL_SUPPORT = 2.8
 
 #: the fields a ghost needs for every pass of a step
 GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta"]
@@ -65,6 +70,8 @@ class Physics:
     cg_maxiter: int
     cfl: float
     dt_max: float
+    density_relaxation: float  # alpha of the density-invariant source term
+    lattice_density: float     # sum_j V_j W_ij of a full cubic lattice (about 0.99)
 
 
 @dataclass
@@ -82,9 +89,29 @@ class CGFailure(RuntimeError):
     pass
 
 
+def lattice_kernel_sum(h_over_dx: float) -> float:
+    """sum_k W(|k| dx) dx^3 over the integer lattice: the kernel density of a resting
+    cubic lattice over its true density (0.99 for h = 1.3 dx), the reference the
+    density-invariant term compares against so that the initial lattice is at rest."""
+    from .kernels import w_wendland
+
+    reach = int(np.ceil(2 * h_over_dx))
+    k = np.arange(-reach, reach + 1)
+    g = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3)
+    r = np.sqrt((g ** 2).sum(axis=1).astype(float))
+    return float(sum(w_wendland(ri, h_over_dx) for ri in r))
+
+
+#: dt <= BODY_FORCE_DT sqrt(h/|g|). Monaghan's 0.25 for weakly compressible SPH lets a
+#: resting column compress by 5% in 1 s here (hydrostatic, h = 1.3 cm); 0.05 with
+#: density_relaxation 0.01 keeps the volume drift near 3e-5 over 0.6 s
+#: (measured with `parsph run hydrostatic --set end_time_s=0.6`).
+BODY_FORCE_DT = 0.05
+
+
 def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float) -> float:
-    r"""dt = min(CFL h / |u|_max, 0.25 sqrt(h/|g|), dt_max, time remaining), reduced over
-    all ranks (the body-force limit of Monaghan 1992)."""
+    r"""dt = min(CFL h / |u|_max, BODY_FORCE_DT sqrt(h/|g|), dt_max, time remaining),
+    reduced over all ranks."""
     speed = np.sqrt((ps["v"] ** 2).sum(axis=1)) if len(ps) else np.zeros(0)
     vmax = dist.max(speed, empty=0.0)
     dt = ph.dt_max
@@ -92,7 +119,7 @@ def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float)
         dt = min(dt, ph.cfl * ph.h / vmax)
     g = float(np.linalg.norm(ph.gravity))
     if g > 0:
-        dt = min(dt, 0.25 * np.sqrt(ph.h / g))
+        dt = min(dt, BODY_FORCE_DT * np.sqrt(ph.h / g))
     return min(dt, remaining)
 
 
@@ -108,14 +135,17 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[Pa
     vol_a = np.concatenate([ps["vol"], gh["vol"]])
     rho_a = np.concatenate([ps["rho"], gh["rho"]])
     kind_a = np.concatenate([ps["kind"], gh["kind"]])
-    off, idx, _dist = build_neighbours(xa, support, n)
+    off, idx, r_ij = build_neighbours(xa, support, n)
     divr = op.divergence_of_position(off, idx, xa, vol_a, h)
     gc = op.concentration_gradient(off, idx, xa, vol_a, h, ph.dx)
     gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
     wall = ps["kind"] == WALL
     # div r alone misses surface particles beside a wall that rises above the fluid
     # (the wall fills their support); a lopsided support (|grad C| h large) finds them
-    free = ((divr < ph.free_surface_threshold) | (gc_h > FREE_SURFACE_GRADIENT)) & ~wall
+    # (only where the support is short of neighbours: a particle pressed against a wall
+    # has a lopsided support too, but a full one)
+    free = ((divr < ph.free_surface_threshold)
+            | ((gc_h > FREE_SURFACE_GRADIENT) & (divr < FULL_SUPPORT))) & ~wall
     corr = op.correction_matrices(off, idx, xa, vol_a, h)
 
     # 2. rheology from the velocity at the start of the step (lagged, Picard)
@@ -131,8 +161,17 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[Pa
 
     # 4. pressure Poisson equation
     vs_a = np.concatenate([v_star, dist.refresh(v_star)])
-    div = op.divergence(off, idx, xa, vs_a, vol_a, h)
-    p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, div, free)
+    # walls enter the pressure equation through their own rows (see _pressure), not
+    # through the fluid's divergence
+    div = op.divergence(off, idx, xa, vs_a, vol_a, h, kind_a != WALL)
+    if ph.density_relaxation > 0:
+        # density-invariant term (Asai et al. 2012): the compression the approximate
+        # projection leaves behind is pushed back out over the following steps
+        m_a = np.concatenate([ps["m"], gh["m"]])
+        rho_k = op.kernel_density(off, idx, r_ij, m_a, h) / (ph.lattice_density * ps["rho"])
+        full = ~wall & ~free & (divr > FULL_SUPPORT)
+        div = div + np.where(full, ph.density_relaxation * (1.0 - rho_k) / dt, 0.0)
+    p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free)
     ps["p"] = p
     ps["free_surface"] = free.astype(np.int8)
 
@@ -187,21 +226,24 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
     return res.x, res
 
 
-def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, div, free):
+def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free):
     n = len(ps)
     c = op.laplacian_weights(off, idx, xa, vol_a, 1.0 / rho_a, ph.h, True)
     # Walls are not a conductor: with wall-wall couplings the pressure flux of the fluid
     # would leak through the wall and exit at the free surface beside it (the base
-    # pressure then falls by the share of wall in the cross-section). Coupled only to
-    # the fluid, a wall particle takes the fluid's pressure plus the jump that the
-    # velocity it stops imposes (the wall's Neumann condition, in effect).
+    # pressure then falls by the share of wall in the cross-section). A wall row couples
+    # to the fluid only and carries the Neumann condition of the projection
+    # (op.wall_pressure_source); the matrix stays symmetric.
     row = np.repeat(np.arange(n), np.diff(off))
-    c = np.where((kind_a[row] == WALL) & (kind_a[idx] == WALL), 0.0, c)
-    lonely = (ps["kind"] == WALL) & (np.bincount(row, weights=c, minlength=n) == 0.0)
+    wall_a = kind_a == WALL
+    c = np.where(wall_a[row] & wall_a[idx], 0.0, c)
+    wall = wall_a[:n]
+    lonely = wall & (np.bincount(row, weights=c, minlength=n) == 0.0)
     unknown = ~free & ~lonely
     unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])
     diag = op.assemble_diagonal(off, c, 1.0, np.where(unknown, 0.0, 1.0), unknown)
-    rhs = np.where(unknown, -ps["vol"] * div / dt, 0.0)
+    rhs = np.where(unknown & ~wall, -ps["vol"] * div / dt, 0.0)
+    rhs += np.where(unknown & wall, op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt), 0.0)
     closed = dist.count(int(free.sum())) == 0
     if closed:
         # no Dirichlet row anywhere: the Laplacian's null space is the constant, so make

@@ -225,18 +225,47 @@ def known_coupling(offsets, indices, weights, scale, unknown, u_known):
 
 
 @njit(cache=True)
-def divergence(offsets, indices, x, v, vol, h):
-    r"""(div v)_i = \sum_j V_j (v_j - v_i) . grad W_ij."""
+def divergence(offsets, indices, x, v, vol, h, use):
+    r"""(div v)_i = \sum_{j used} V_j (v_j - v_i) . grad W_ij (a neighbour j with
+    ``use[j]`` false contributes nothing, as if it moved with i)."""
     n = len(offsets) - 1
     out = np.zeros(n)
     for i in range(n):
         acc = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
+            if not use[j]:
+                continue
             d0, d1, d2, r = separation(x, i, j)
             f = vol[j] * f_wendland(r, h)
             acc += f * ((v[j, 0] - v[i, 0]) * d0 + (v[j, 1] - v[i, 1]) * d1 + (v[j, 2] - v[i, 2]) * d2)
         out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def wall_pressure_source(offsets, indices, x, v, rho, weights, is_wall, dt):
+    r"""b_w = \sum_{f fluid} c_wf rho_f (v_f - v_w) . (x_w - x_f) / dt for wall rows.
+
+    With it, a wall row :math:`\sum_f c_{wf} (p_w - p_f) = b_w` says that the pressure
+    rises from each fluid neighbour to the wall as fast as it must to stop the
+    predicted velocity :math:`v^*` at the wall: the projection's Neumann condition
+    :math:`\partial p/\partial n = (\rho/\Delta t)(u^* - u_w)\cdot n`, which for fluid at
+    rest is the hydrostatic extrapolation of Adami, Hu & Adams (2012)."""
+    n = len(offsets) - 1
+    out = np.zeros(n)
+    for i in range(n):
+        if not is_wall[i]:
+            continue
+        acc = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            if is_wall[j]:
+                continue
+            acc += weights[k] * rho[j] * ((v[j, 0] - v[i, 0]) * (x[i, 0] - x[j, 0])
+                                          + (v[j, 1] - v[i, 1]) * (x[i, 1] - x[j, 1])
+                                          + (v[j, 2] - v[i, 2]) * (x[i, 2] - x[j, 2]))
+        out[i] = acc / dt
     return out
 
 

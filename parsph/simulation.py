@@ -13,7 +13,7 @@ from decomposition import Distributor, ParticleSet
 from . import __version__
 from . import operators as op
 from .cases import BUILDERS
-from .isph import Physics, step, time_step
+from .isph import Physics, lattice_kernel_sum, step, time_step
 from .kinds import FLUID, WALL
 from .neighbours import build_neighbours
 
@@ -26,7 +26,8 @@ def physics_from_config(cfg) -> Physics:
         eta_cap=cfg.fluid.viscosity_cap_pa_s, slip_walls=cfg.walls.slip,
         free_surface_threshold=s.free_surface_threshold, shifting=s.shifting,
         pressure_rtol=s.pressure_rtol, viscous_rtol=s.viscous_rtol, cg_maxiter=s.cg_maxiter,
-        cfl=s.cfl, dt_max=s.dt_max_s,
+        cfl=s.cfl, dt_max=s.dt_max_s, density_relaxation=s.density_relaxation,
+        lattice_density=lattice_kernel_sum(cfg.h_over_dx),
     )
 
 

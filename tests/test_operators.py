@@ -34,7 +34,7 @@ def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
     grad = op.velocity_gradient(off, idx, x, v, vol, corr, H)
     assert np.allclose(grad[on], [[2, 0, 0], [0, -1, 0], [1, 0, 4]], atol=1e-10)
     # uncorrected divergence: exact for linear v up to the lattice kernel-sum error
-    d = op.divergence(off, idx, x, v, vol, H)
+    d = op.divergence(off, idx, x, v, vol, H, np.ones(len(x), dtype=np.bool_))
     assert np.allclose(d[centre], 5.0, rtol=0.03)
     # simple shear u = (gdot y, 0, 0): gdot = |gdot|
     s = op.shear_rate(op.velocity_gradient(off, idx, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H))
