@@ -336,6 +336,9 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.density_relaxation", float, 0.01, "",
           "share of the density error (1 - rho/rho0) removed per step by the pressure "
           "(stabilised ISPH, Asai et al. 2012)", min=0.0, max=1.0),
+    Param("solver.picard_iterations", int, 1, "",
+          "most fixed-point passes per step between the apparent viscosity and the "
+          "viscous solve (1: viscosity from the start of the step)", min=1),
     Param("solver.max_steps", int, 0, "", "most time steps, 0 for no limit", min=0),
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
     Param("output.interval_s", float, 0.1, "s", "simulated time between snapshots",
@@ -1062,8 +1065,9 @@ register_case(
      _length("depth_m", 0.03, "periodic extent along z"),
      Param("geometry.body_force_m_s2", float, 1.0, "m/s^2", "body force per unit mass along x",
            min=0.0, min_inclusive=False)],
-    {"gravity_m_s2": (0.0, 0.0, 0.0), "fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 1.0,
-     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.005, "end_time_s": 2.0},
+    {"gravity_m_s2": (0.0, 0.0, 0.0), "fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 10.0,
+     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.002, "end_time_s": 0.6,
+     "geometry.length_m": 0.012, "geometry.depth_m": 0.012},
     check=_check_poiseuille,
 )
 

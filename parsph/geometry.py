@@ -32,3 +32,14 @@ def wall_shell(inner_lo, inner_hi, dx: float, layers: int, closed=(True, True, T
     pts = lattice(lo, hi, dx)
     inside = np.all((pts > inner_lo) & (pts < inner_hi), axis=1)
     return pts[~inside]
+
+
+def box_wall_normals(points: np.ndarray, inner_lo, inner_hi) -> tuple[np.ndarray, np.ndarray]:
+    """For wall particles outside the box ``[inner_lo, inner_hi]``: the unit normal from
+    each towards the nearest point of the box (into the fluid) and the distance to it
+    (the particle's depth below the wall surface)."""
+    near = np.clip(points, np.asarray(inner_lo, float), np.asarray(inner_hi, float))
+    d = near - points
+    depth = np.linalg.norm(d, axis=1)
+    normal = d / np.where(depth > 0, depth, 1.0)[:, None]
+    return normal, depth

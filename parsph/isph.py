@@ -48,7 +48,12 @@ FREE_SURFACE_GRADIENT = 0.2
 FULL_SUPPORT = 2.8
 
 #: the fields a ghost needs for every pass of a step
-GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta"]
+GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta", "wall_normal", "wall_depth"]
+#: the cap on d_wall / d_fluid in the no-slip extrapolation (Morris et al. 1997)
+NO_SLIP_BETA_MAX = 1.5
+#: the Picard passes stop once the predicted velocity moves by less than this share
+#: of the largest speed
+PICARD_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -72,6 +77,8 @@ class Physics:
     dt_max: float
     density_relaxation: float  # alpha of the density-invariant source term
     lattice_density: float     # sum_j V_j W_ij of a full cubic lattice (about 0.99)
+    picard_iterations: int = 1  # viscosity <-> viscous solve passes per step
+    laplacian_factor: float = 1.0  # lattice normalisation of the viscous Laplacian
 
 
 @dataclass
@@ -89,17 +96,35 @@ class CGFailure(RuntimeError):
     pass
 
 
+def _lattice(h_over_dx: float) -> np.ndarray:
+    """|k| for the integer vectors k within the kernel support 2h (in units of dx)."""
+    reach = int(np.ceil(2 * h_over_dx))
+    k = np.arange(-reach, reach + 1)
+    g = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3)
+    return np.sqrt((g ** 2).sum(axis=1).astype(float))
+
+
+def lattice_laplacian_factor(h_over_dx: float) -> float:
+    r"""3 / (-\sum_k V F~(|k| dx) |k dx|^2) over a cubic lattice: the factor that makes
+    the SPH Laplacian of a quadratic exact on the resting lattice (without it the Morris
+    operator is 3% weak at h = 1.3 dx, which shows as a 3% fast Poiseuille flow)."""
+    from .kernels import f_wendland
+    from .operators import EPS2
+
+    r = _lattice(h_over_dx)
+    r = r[r > 0]
+    f = np.array([f_wendland(ri, h_over_dx) for ri in r])
+    s = -(f * r ** 2 * r ** 2 / (r ** 2 + EPS2 * h_over_dx ** 2)).sum()
+    return float(3.0 / s)
+
+
 def lattice_kernel_sum(h_over_dx: float) -> float:
     """sum_k W(|k| dx) dx^3 over the integer lattice: the kernel density of a resting
     cubic lattice over its true density (0.99 for h = 1.3 dx), the reference the
     density-invariant term compares against so that the initial lattice is at rest."""
     from .kernels import w_wendland
 
-    reach = int(np.ceil(2 * h_over_dx))
-    k = np.arange(-reach, reach + 1)
-    g = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3)
-    r = np.sqrt((g ** 2).sum(axis=1).astype(float))
-    return float(sum(w_wendland(ri, h_over_dx) for ri in r))
+    return float(sum(w_wendland(ri, h_over_dx) for ri in _lattice(h_over_dx)))
 
 
 #: dt <= BODY_FORCE_DT sqrt(h/|g|). Monaghan's 0.25 for weakly compressible SPH lets a
@@ -148,16 +173,32 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[Pa
             | ((gc_h > FREE_SURFACE_GRADIENT) & (divr < FULL_SUPPORT))) & ~wall
     corr = op.correction_matrices(off, idx, xa, vol_a, h)
 
-    # 2. rheology from the velocity at the start of the step (lagged, Picard)
+    # 2.-3. rheology and the implicit viscous predictor, as a fixed point: the apparent
+    # viscosity from the velocity at the start of the step, then (picard_iterations > 1)
+    # from the predicted velocity, until the prediction moves by less than
+    # PICARD_TOLERANCE of the largest speed
+    normal_a = np.concatenate([ps["wall_normal"], gh["wall_normal"]])
+    depth_a = np.concatenate([ps["wall_depth"], gh["wall_depth"]])
     v_a = np.concatenate([ps["v"], gh["v"]])
-    grad = op.velocity_gradient(off, idx, xa, v_a, vol_a, corr, h)
-    gdot = op.shear_rate(grad)
-    eta = apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap)
+    u_a, v_star, vis_iters = v_a, ps["v"], 0
+    for sweep in range(ph.picard_iterations):
+        # slip walls do not shear the fluid: beta = -1 makes them move with it
+        grad = op.velocity_gradient(off, idx, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
+                                    depth_a, ph.dx, -1.0 if ph.slip_walls else NO_SLIP_BETA_MAX)
+        gdot = op.shear_rate(grad)
+        eta = apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap)
+        eta_a = np.concatenate([eta, dist.refresh(eta)])
+        previous = v_star
+        v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a,
+                                         normal_a, depth_a, previous)
+        vis_iters += vis.iterations
+        if sweep + 1 < ph.picard_iterations:
+            change = dist.max(np.abs(v_star - previous), empty=0.0)
+            scale = dist.max(np.abs(v_star), empty=0.0)
+            if sweep > 0 and change <= PICARD_TOLERANCE * max(scale, 1e-300):
+                break
+            u_a = np.concatenate([v_star, dist.refresh(v_star)])
     ps["gdot"], ps["eta"] = gdot, eta
-    eta_a = np.concatenate([eta, dist.refresh(eta)])
-
-    # 3. implicit viscous predictor
-    v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a)
 
     # 4. pressure Poisson equation
     vs_a = np.concatenate([v_star, dist.refresh(v_star)])
@@ -191,20 +232,23 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[Pa
         x_new[interior] -= (ph.shifting * h * dt * speed[interior])[:, None] * gc[interior]
     ps["x"], ps["v"] = x_new, v_new
 
-    report = StepReport(dt, pre.iterations, vis.iterations, pre.residual, vis.residual,
+    report = StepReport(dt, pre.iterations, vis_iters, pre.residual, vis.residual,
                         dist.count(int(free.sum())),
                         dist.max(np.sqrt((v_new ** 2).sum(axis=1)), empty=0.0))
     # 7. migration
     return dist.migrate(ps), report
 
 
-def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a):
+def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a, normal_a, depth_a, x0):
     n = len(ps)
-    c = op.laplacian_weights(off, idx, xa, vol_a, eta_a, ph.h, False)
+    c = ph.laplacian_factor * op.laplacian_weights(off, idx, xa, vol_a, eta_a, ph.h, True)
     unknown_a = kind_a != WALL
     if ph.slip_walls:
         row = np.repeat(np.arange(n), np.diff(off))
         c = np.where(unknown_a[row] & unknown_a[idx], c, 0.0)
+    else:
+        c = op.no_slip_weights(off, idx, xa, ~unknown_a, normal_a, depth_a, c, eta_a, ph.dx,
+                               NO_SLIP_BETA_MAX)
     unknown = unknown_a[:n]
     mass = ps["m"]
     diag = op.assemble_diagonal(off, c, dt, mass, unknown)
@@ -218,7 +262,7 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
         op.masked_matvec(off, idx, c, dt, diag, unknown_a, u_all, out)
         return out.copy()
 
-    res = dist.cg(matvec, rhs, precond=(1.0 / diag)[:, None], x0=ps["v"],
+    res = dist.cg(matvec, rhs, precond=(1.0 / diag)[:, None], x0=x0,
                   rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
     if not res.converged:
         raise CGFailure(f"viscous CG did not converge in {res.iterations} iterations "
@@ -248,7 +292,7 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
     if closed:
         # no Dirichlet row anywhere: the Laplacian's null space is the constant, so make
         # the right-hand side orthogonal to it (Neumann problem)
-        rhs -= dist.sum(rhs.sum()) / dist.count(n)
+        rhs = np.where(unknown, rhs - dist.sum(rhs[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
     out = np.empty((n, 1))
 
     def matvec(p_all):
@@ -262,5 +306,5 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
                         f"(relative residual {res.residual:.2e})")
     p = res.x
     if closed:
-        p = p - dist.sum(p.sum()) / dist.count(n)
+        p = np.where(unknown, p - dist.sum(p[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
     return p, res

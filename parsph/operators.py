@@ -110,9 +110,22 @@ def correction_matrices(offsets, indices, x, vol, h):
     return out
 
 
+@njit(cache=True, inline="always")
+def no_slip_beta(x, i, j, normal, depth, dx, beta_max):
+    """beta = min(d_j / d_i, beta_max) for a fluid particle i and a wall particle j at
+    depth d_j, d_i the distance of i from j's wall surface (at least dx/2)."""
+    di = ((x[i, 0] - x[j, 0]) * normal[j, 0] + (x[i, 1] - x[j, 1]) * normal[j, 1]
+          + (x[i, 2] - x[j, 2]) * normal[j, 2]) - depth[j]
+    return min(depth[j] / max(di, 0.5 * dx), beta_max)
+
+
 @njit(cache=True)
-def velocity_gradient(offsets, indices, x, v, vol, corr, h):
-    r"""G_i[a, b] = dv_a/dx_b = \sum_j V_j (v_j - v_i)_a (L_i grad W_ij)_b."""
+def velocity_gradient(offsets, indices, x, v, vol, corr, h, is_wall, normal, depth, dx, beta_max):
+    r"""G_i[a, b] = dv_a/dx_b = \sum_j V_j (v_j - v_i)_a (L_i grad W_ij)_b.
+
+    For a fluid particle, a wall neighbour counts with the no-slip velocity it takes in
+    the viscous operator, :math:`u_w - \beta (u_i - u_w)` (:func:`no_slip_weights`), so
+    the shear rate at a no-slip wall is that of the flow, not of the wall particles."""
     n = len(offsets) - 1
     out = np.zeros((n, 3, 3))
     for i in range(n):
@@ -123,8 +136,11 @@ def velocity_gradient(offsets, indices, x, v, vol, corr, h):
             g0 = corr[i, 0, 0] * d0 + corr[i, 0, 1] * d1 + corr[i, 0, 2] * d2
             g1 = corr[i, 1, 0] * d0 + corr[i, 1, 1] * d1 + corr[i, 1, 2] * d2
             g2 = corr[i, 2, 0] * d0 + corr[i, 2, 1] * d1 + corr[i, 2, 2] * d2
+            scale = 1.0
+            if is_wall[j] and not is_wall[i]:
+                scale = 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max)
             for a in range(3):
-                dv = (v[j, a] - v[i, a]) * f
+                dv = (v[j, a] - v[i, a]) * f * scale
                 out[i, a, 0] += dv * g0
                 out[i, a, 1] += dv * g1
                 out[i, a, 2] += dv * g2
@@ -170,6 +186,30 @@ def laplacian_weights(offsets, indices, x, vol, coef, h, harmonic):
             else:
                 kk = coef[i] + coef[j]
             out[k] = vol[i] * vol[j] * kk * f
+    return out
+
+
+@njit(cache=True)
+def no_slip_weights(offsets, indices, x, is_wall, normal, depth, weights, eta, dx, beta_max):
+    r"""Viscous weights with the wall velocity extrapolated for no-slip at the wall
+    surface (Morris, Fox & Zhu 1997): for a fluid particle i and a wall particle j at
+    depth d_j below the surface, the wall takes the velocity
+    :math:`u_w - \beta (u_i - u_w)`, :math:`\beta = \min(d_j / d_i, \beta_{max})` with
+    d_i the distance of i from the surface, so :math:`c_{ij}` becomes
+    :math:`(1 + \beta) c_{ij}`; and the pair's viscosity is the fluid's own,
+    :math:`2\eta_i` for :math:`\eta_i + \eta_j` (the wall has no rheology of its own).
+    Other pairs keep their weight."""
+    out = weights.copy()
+    n = len(offsets) - 1
+    for i in range(n):
+        if is_wall[i]:
+            continue
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            if not is_wall[j]:
+                continue
+            beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max)
+            out[k] = weights[k] * (1.0 + beta) * 2.0 * eta[i] / (eta[i] + eta[j])
     return out
 
 

@@ -13,21 +13,29 @@ from decomposition import Distributor, ParticleSet
 from . import __version__
 from . import operators as op
 from .cases import BUILDERS
-from .isph import Physics, lattice_kernel_sum, step, time_step
+from .isph import Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
 from .kinds import FLUID, WALL
 from .neighbours import build_neighbours
 
 
 def physics_from_config(cfg) -> Physics:
+    """The step's parameters; a case may add a body force of its own to gravity
+    (its ``body_force(cfg)``, m/s^2)."""
     s = cfg.solver
+    case = BUILDERS[cfg.case]
+    body = np.asarray(cfg.gravity_m_s2, dtype=np.float64)
+    if hasattr(case, "body_force"):
+        body = body + case.body_force(cfg)
     return Physics(
-        dx=cfg.spacing_m, h=cfg.h_over_dx * cfg.spacing_m, gravity=tuple(cfg.gravity_m_s2),
+        dx=cfg.spacing_m, h=cfg.h_over_dx * cfg.spacing_m, gravity=tuple(body.tolist()),
         eta=cfg.fluid.viscosity_pa_s, tau0=cfg.fluid.yield_stress_pa, m_reg=cfg.fluid.regularisation_s,
         eta_cap=cfg.fluid.viscosity_cap_pa_s, slip_walls=cfg.walls.slip,
         free_surface_threshold=s.free_surface_threshold, shifting=s.shifting,
         pressure_rtol=s.pressure_rtol, viscous_rtol=s.viscous_rtol, cg_maxiter=s.cg_maxiter,
         cfl=s.cfl, dt_max=s.dt_max_s, density_relaxation=s.density_relaxation,
+        picard_iterations=s.picard_iterations,
         lattice_density=lattice_kernel_sum(cfg.h_over_dx),
+        laplacian_factor=lattice_laplacian_factor(cfg.h_over_dx),
     )
 
 
@@ -42,8 +50,18 @@ def initial_particles(cfg, comm):
     n = len(fields["id"])
     mine = slice(comm.rank * n // comm.size, (comm.rank + 1) * n // comm.size)
     ps = dist.migrate(ParticleSet({k: v[mine] for k, v in fields.items()}))
-    ps, _ = dist.rebalance(ps, force=True)
+    ps, _ = dist.rebalance(ps, work(ps), force=True)
     return case, dist, ps, n
+
+
+#: the cost of a wall particle in a step relative to a fluid one (walls join the
+#: neighbour search but carry no viscous unknowns and light pressure rows)
+WALL_WORK = 0.25
+
+
+def work(ps: ParticleSet) -> np.ndarray:
+    """The load weight of each particle, for balancing the slabs."""
+    return np.where(ps["kind"] == WALL, WALL_WORK, 1.0)
 
 
 def mean_interior_density(ps: ParticleSet, dist: Distributor, ph: Physics) -> float:
@@ -72,7 +90,7 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     ph = physics_from_config(cfg)
     rho0 = mean_interior_density(ps, dist, ph)
     t, steps = 0.0, 0
-    p_iters, v_iters = [], []
+    p_iters, v_iters, history = [], [], []
     t0 = time.perf_counter()
     last_print = t0
     while t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0 or steps < cfg.solver.max_steps):
@@ -80,10 +98,12 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         ps, rep = step(ps, dist, ph, dt)
         t += dt
         steps += 1
+        if hasattr(case, "history"):
+            history.append((t, case.history(ps, dist, cfg)))
         p_iters.append(rep.pressure_iterations)
         v_iters.append(rep.viscous_iterations)
         if steps % 20 == 0:
-            ps, _ = dist.rebalance(ps)
+            ps, _ = dist.rebalance(ps, work(ps))
         now = time.perf_counter()
         if not quiet and (now - last_print > 5.0 or steps == 1):
             last_print = now
@@ -114,10 +134,12 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         "volume_drift": drift,
         "spacing_m": cfg.spacing_m,
     }
-    summary.update(case.metrics(ps, dist, cfg))
+    summary.update(case.metrics(ps, dist, cfg, history))
     summary["config"] = cfg.to_dict()
     if comm.rank == 0:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if not cfg.output.quiet:
+            print(result_lines(summary, out), flush=True)
     write_final_state(out / "final_state.h5", ps, n_total, comm)
     return summary
 
@@ -141,3 +163,16 @@ def write_final_state(path: Path, ps: ParticleSet, n_total: int, comm: MPI.Comm)
             with d.collective:
                 d[ids] = a
         f.attrs["parsph_version"] = __version__
+
+
+def result_lines(summary: dict, out: Path) -> str:
+    """The end-of-run report: size and cost, then every scalar metric of the case."""
+    lead = (f"[parsph] {summary['case']}: {summary['particles']} particles on {summary['ranks']} "
+            f"rank(s), {summary['steps']} steps to t = {summary['simulated_time_s']:.4g} s in "
+            f"{summary['wall_time_s']:.1f} s ({summary['particle_steps_per_s']:.3g} particle-steps/s), "
+            f"CG p/v {summary['pressure_cg_iterations_mean']:.1f}/{summary['viscous_cg_iterations_mean']:.1f} "
+            f"iterations per step, volume drift {summary['volume_drift']:.2e}")
+    skip = set(list(summary)[:list(summary).index("spacing_m") + 1]) | {"config"}
+    rows = [f"  {k} = {v:.4g}" for k, v in summary.items()
+            if k not in skip and isinstance(v, (int, float)) and not isinstance(v, bool)]
+    return "\n".join([lead, *rows, f"  results in {out}/summary.json"])

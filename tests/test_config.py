@@ -69,10 +69,10 @@ CASE_DEFAULTS = {
         "geometry.column_height_m": 0.2, "geometry.box_width_m": 0.1,
     },
     "poiseuille-bingham": {
-        "spacing_m": 0.005, "end_time_s": 2.0, "fluid.density_kg_m3": 1000.0,
-        "fluid.viscosity_pa_s": 1.0, "fluid.yield_stress_pa": 0.0,
+        "spacing_m": 0.002, "end_time_s": 0.6, "fluid.density_kg_m3": 1000.0,
+        "fluid.viscosity_pa_s": 10.0, "fluid.yield_stress_pa": 0.0,
         "gravity_m_s2": (0.0, 0.0, 0.0),
-        "geometry.half_width_m": 0.05, "geometry.length_m": 0.05, "geometry.depth_m": 0.03,
+        "geometry.half_width_m": 0.05, "geometry.length_m": 0.012, "geometry.depth_m": 0.012,
         "geometry.body_force_m_s2": 1.0,
     },
     "dam-break": {
@@ -88,7 +88,7 @@ SCHEMA_DEFAULTS = {
     "h_over_dx": 1.3, "seed": 1, "fluid.regularisation_s": 1e5, "fluid.viscosity_cap_pa_s": 0.0,
     "solver.cfl": 0.2, "solver.dt_max_s": 1e-2, "solver.pressure_rtol": 1e-8,
     "solver.viscous_rtol": 1e-8, "solver.cg_maxiter": 5000, "solver.free_surface_threshold": 2.2,
-    "solver.shifting": 2.0, "solver.density_relaxation": 0.01, "solver.max_steps": 0, "walls.slip": False,
+    "solver.shifting": 2.0, "solver.density_relaxation": 0.01, "solver.picard_iterations": 1, "solver.max_steps": 0, "walls.slip": False,
     "output.interval_s": 0.1, "output.quiet": False, "parallel.axis": 0,
     "parallel.rebalance_threshold": 1.1,
 }
@@ -292,7 +292,7 @@ BAD_OVERRIDES = [
      "(the column stands in the tank)"),
     ("poiseuille-bingham", ["geometry.depth_m=0.01"],
      "geometry.depth_m = 0.01: a periodic length must be at least two kernel supports, "
-     "4 h = 0.026 m at spacing_m = 0.005, h_over_dx = 1.3"),
+     "4 h = 0.0104 m at spacing_m = 0.002, h_over_dx = 1.3"),
     ("hydrostatic", ["fluid.viscosity_cap_pa_s=0.5"],
      "fluid.viscosity_cap_pa_s = 0.5: below the plastic viscosity fluid.viscosity_pa_s = 1.0; "
      "must be 0 (no cap) or >= 1.0 (Pa s)"),

@@ -23,6 +23,7 @@ def cube():
 def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
     x, off, idx, r, vol, centre = cube
     corr = op.correction_matrices(off, idx, x, vol, H)
+    NO_WALLS = (np.zeros(len(x), np.bool_), np.zeros((len(x), 3)), np.zeros(len(x)), DX, 1.5)
     p = 3.0 * x[:, 0] - 2.0 * x[:, 1] + 0.5 * x[:, 2]
     g = op.gradient(off, idx, x, p, vol, corr, H)
     # exact wherever the correction is on: inside, on faces and edges; corners (an
@@ -31,13 +32,13 @@ def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
     assert on.sum() > 0.95 * len(x)
     assert np.allclose(g[on], [3.0, -2.0, 0.5], atol=1e-10)
     v = np.stack([2 * x[:, 0], -x[:, 1], 4 * x[:, 2] + x[:, 0]], axis=1)
-    grad = op.velocity_gradient(off, idx, x, v, vol, corr, H)
+    grad = op.velocity_gradient(off, idx, x, v, vol, corr, H, *NO_WALLS)
     assert np.allclose(grad[on], [[2, 0, 0], [0, -1, 0], [1, 0, 4]], atol=1e-10)
     # uncorrected divergence: exact for linear v up to the lattice kernel-sum error
     d = op.divergence(off, idx, x, v, vol, H, np.ones(len(x), dtype=np.bool_))
     assert np.allclose(d[centre], 5.0, rtol=0.03)
     # simple shear u = (gdot y, 0, 0): gdot = |gdot|
-    s = op.shear_rate(op.velocity_gradient(off, idx, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H))
+    s = op.shear_rate(op.velocity_gradient(off, idx, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H, *NO_WALLS))
     assert np.allclose(s[on], 7.0, atol=1e-9)
 
 

@@ -7,13 +7,19 @@ from ..kinds import FLUID, WALL
 
 
 def particle_fields(fluid: np.ndarray, wall: np.ndarray, dx: float, rho: float,
+                    wall_normal: np.ndarray, wall_depth: np.ndarray,
                     wall_velocity=(0.0, 0.0, 0.0)) -> dict[str, np.ndarray]:
     """The global particle arrays of a case: fluid first, then walls, ids 0..n-1; every
-    particle has the volume dx^3 and the mass rho dx^3."""
+    particle has the volume dx^3 and the mass rho dx^3. A wall particle carries the
+    unit normal of its wall (into the fluid) and its depth below the wall surface."""
     n_f, n_w = len(fluid), len(wall)
     n = n_f + n_w
     v = np.zeros((n, 3))
     v[n_f:] = wall_velocity
+    normal = np.zeros((n, 3))
+    normal[n_f:] = wall_normal
+    depth = np.zeros(n)
+    depth[n_f:] = wall_depth
     return {
         "id": np.arange(n, dtype=np.int64),
         "x": np.concatenate([fluid, wall]).reshape(n, 3),
@@ -26,4 +32,6 @@ def particle_fields(fluid: np.ndarray, wall: np.ndarray, dx: float, rho: float,
         "eta": np.zeros(n),
         "gdot": np.zeros(n),
         "free_surface": np.zeros(n, np.int8),
+        "wall_normal": normal,
+        "wall_depth": depth,
     }

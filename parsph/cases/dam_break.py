@@ -2,11 +2,13 @@
 front Z/a against T = t sqrt(2 g / a), against Martin & Moyce (1952)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from decomposition import Box
 
-from ..geometry import lattice, wall_shell
+from ..geometry import box_wall_normals, lattice, wall_shell
 from ..kinds import FLUID
 from .common import particle_fields
 
@@ -21,15 +23,42 @@ def setup(cfg):
     wall = wall_shell((0, 0, 0), (g.tank_length_m, g.tank_depth_m, top), dx, WALL_LAYERS)
     t = (WALL_LAYERS + 1) * dx
     box = Box((-t, -t, -t), (g.tank_length_m + t, g.tank_depth_m + t, top + t))
-    return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3)
+    return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3,
+                                *box_wall_normals(wall, *((0, 0, 0), (g.tank_length_m, g.tank_depth_m, top))))
 
 
-def front(ps, dist) -> float:
-    """The surge front: the largest x of a fluid particle, plus half a spacing."""
+def front(ps, dist, dx) -> float:
+    """The surge front: the largest x of a fluid particle plus half a spacing, m."""
     fluid = ps["kind"] == FLUID
-    return dist.max(ps["x"][fluid, 0], empty=-np.inf)
+    return dist.max(ps["x"][fluid, 0], empty=-np.inf) + 0.5 * dx
 
 
-def metrics(ps, dist, cfg) -> dict:
-    a = cfg.geometry.column_width_m
-    return {"front_m": front(ps, dist) + 0.5 * cfg.spacing_m, "front_over_a": (front(ps, dist) + 0.5 * cfg.spacing_m) / a}
+def history(ps, dist, cfg) -> float:
+    return front(ps, dist, cfg.spacing_m)
+
+
+def reference() -> np.ndarray:
+    """Martin & Moyce (1952), n^2 = 2: rows of (T, Z/a), both column widths, by T."""
+    path = Path(__file__).resolve().parents[1] / "data" / "martin_moyce_1952.csv"
+    rows = np.loadtxt(path, delimiter=",", comments="#", skiprows=3)
+    return rows[np.argsort(rows[:, 1])][:, 1:]
+
+
+def metrics(ps, dist, cfg, history) -> dict:
+    """front_error_max: the largest |Z/a - Z/a_measured| / (Z/a_measured) over the
+    measured points with T <= 3 that the run reached, the simulated front interpolated
+    to their T; and the front history as (T, Z/a) pairs."""
+    a, g = cfg.geometry.column_width_m, float(np.linalg.norm(cfg.gravity_m_s2))
+    scale = np.sqrt(2 * g / a)
+    t = np.array([0.0] + [h[0] for h in history])
+    z = np.array([a + 0.0] + [h[1] for h in history]) / a
+    ref = reference()
+    use = (ref[:, 0] <= 3.0) & (ref[:, 0] <= t[-1] * scale)
+    z_at = np.interp(ref[use, 0], t * scale, z)
+    err = np.abs(z_at - ref[use, 1]) / ref[use, 1]
+    return {
+        "front_m": front(ps, dist, cfg.spacing_m),
+        "front_error_max": float(err.max()) if err.size else float("nan"),
+        "front_reference_points": int(use.sum()),
+        "front_history_T_Z_over_a": [[float(tt * scale), float(zz)] for tt, zz in zip(t, z)],
+    }

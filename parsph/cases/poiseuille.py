@@ -18,16 +18,28 @@ from ..kinds import FLUID
 from .common import particle_fields
 
 WALL_LAYERS = 3
+#: a stretch of the profile flatter than this share of its steepest slope is plug
+PLUG_SLOPE = 0.05
 
 
 def setup(cfg):
     dx = cfg.spacing_m
-    H, L, D = cfg.geometry.half_width_m, cfg.geometry.length_m, cfg.geometry.depth_m
+    H = cfg.geometry.half_width_m
+    # a periodic length must hold a whole number of spacings, or the lattice has a gap
+    # (or an overlap) across the wrap
+    L, D = (max(round(v / dx), 1) * dx for v in (cfg.geometry.length_m, cfg.geometry.depth_m))
     fluid = lattice((0, -H, 0), (L, H, D), dx)
     t = WALL_LAYERS * dx
     wall = np.concatenate([lattice((0, -H - t, 0), (L, -H, D), dx), lattice((0, H, 0), (L, H + t, D), dx)])
     box = Box((0, -H - t - dx, 0), (L, H + t + dx, D), periodic=(True, False, True))
-    return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3)
+    normal = np.zeros_like(wall)
+    normal[:, 1] = -np.sign(wall[:, 1])
+    return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3, normal, np.abs(wall[:, 1]) - H)
+
+
+def body_force(cfg) -> np.ndarray:
+    """The driving body force G along x, m/s^2."""
+    return np.array([cfg.geometry.body_force_m_s2, 0.0, 0.0])
 
 
 def analytic(y, G, rho, eta, tau0, H):
@@ -41,10 +53,10 @@ def analytic(y, G, rho, eta, tau0, H):
     return np.where(a <= y0, (G / (2 * nu)) * (H - y0) ** 2, u)
 
 
-def metrics(ps, dist, cfg) -> dict:
-    """velocity_l2_error: the L2 norm of u_x - u_exact over the fluid particles,
-    relative to the analytic peak; the plug half-width where the simulated profile is
-    within 1% of its peak, against y0."""
+def metrics(ps, dist, cfg, history) -> dict:
+    """velocity_l2_error: the RMS of u_x - u_exact over the fluid particles, relative to
+    the analytic peak; plug_half_width_m: where the profile (averaged per lattice row)
+    becomes flat, against y0 = tau0 / (rho G)."""
     rho, eta, tau0 = cfg.fluid.density_kg_m3, cfg.fluid.viscosity_pa_s, cfg.fluid.yield_stress_pa
     G, H = cfg.geometry.body_force_m_s2, cfg.geometry.half_width_m
     fluid = ps["kind"] == FLUID
@@ -63,8 +75,12 @@ def metrics(ps, dist, cfg) -> dict:
     prof = su / np.maximum(cu, 1)
     yc = -H + dx * (np.arange(nrow) + 0.5)
     umax = prof.max() if len(prof) else 0.0
-    in_plug = np.abs(prof - umax) <= 0.01 * max(abs(umax), 1e-30)
-    plug = float(np.abs(yc[in_plug]).max() + 0.5 * dx) if in_plug.any() and tau0 > 0 else 0.0
+    # the plug edge: the outermost point between two rows where the profile's slope is
+    # below PLUG_SLOPE of its largest (the slope falls to zero at the edge, linearly)
+    slope = np.abs(np.diff(prof)) / dx
+    y_mid = 0.5 * (yc[1:] + yc[:-1])
+    flat = slope < PLUG_SLOPE * slope.max() if slope.size and slope.max() > 0 else np.zeros(0, bool)
+    plug = float(np.abs(y_mid[flat]).max()) if flat.any() and tau0 > 0 else 0.0
     return {
         "velocity_l2_error": l2 / peak if peak > 0 else l2,
         "peak_velocity_m_s": float(umax),
