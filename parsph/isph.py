@@ -14,7 +14,8 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
    wall velocities are known values (no-slip) or uncoupled (slip). One distributed CG
    solves the three components together;
 4. pressure Poisson equation :math:`\nabla\cdot(\nabla p/\rho) = \nabla\cdot u^*/\Delta t`,
-   SPD after p = 0 on free-surface fluid particles; wall particles carry unknown
+   SPD with p = 0 at the free surface, half a spacing beyond the free-surface
+   particles (:func:`parsph.operators.surface_weights`); wall particles carry unknown
    pressures, which gives the wall its pressure. A density-invariant term
    :math:`\alpha (1 - \rho_i/\rho_0)/\Delta t^2` on the right (Asai et al. 2012) removes
    the compression that the approximate projection leaves. Distributed CG, warm-started;
@@ -46,6 +47,10 @@ FREE_SURFACE_GRADIENT = 0.2
 #: div r above which a particle's support counts as full (3 exactly, 2.94 on a lattice
 #: with h = 1.3 dx; 2.3 to 2.5 at a surface edge beside a wall)
 FULL_SUPPORT = 2.8
+
+#: the free surface lies this many spacings beyond the centres of free-surface
+#: particles; p = 0 is imposed there (0: on the particles themselves)
+SURFACE_OFFSET = 0.5
 
 #: the fields a ghost needs for every pass of a step
 GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta", "wall_normal", "wall_depth"]
@@ -212,7 +217,7 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[Pa
         rho_k = op.kernel_density(off, idx, r_ij, m_a, h) / (ph.lattice_density * ps["rho"])
         full = ~wall & ~free & (divr > FULL_SUPPORT)
         div = div + np.where(full, ph.density_relaxation * (1.0 - rho_k) / dt, 0.0)
-    p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free)
+    p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc)
     ps["p"] = p
     ps["free_surface"] = free.astype(np.int8)
 
@@ -270,7 +275,7 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
     return res.x, res
 
 
-def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free):
+def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc):
     n = len(ps)
     c = op.laplacian_weights(off, idx, xa, vol_a, 1.0 / rho_a, ph.h, True)
     # Walls are not a conductor: with wall-wall couplings the pressure flux of the fluid
@@ -283,10 +288,20 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
     c = np.where(wall_a[row] & wall_a[idx], 0.0, c)
     wall = wall_a[:n]
     lonely = wall & (np.bincount(row, weights=c, minlength=n) == 0.0)
-    unknown = ~free & ~lonely
+    # a free-surface particle with a clear outward normal gets p = 0 at the surface half a
+    # spacing beyond it (op.surface_weights); one without (a lone droplet) gets p = 0
+    gc_norm = np.sqrt((gc ** 2).sum(axis=1))
+    outward = -gc / np.where(gc_norm > 0, gc_norm, 1.0)[:, None]
+    w_surf = np.zeros(n)
+    if SURFACE_OFFSET > 0:
+        w_surf = op.surface_weights(off, idx, xa, c, free, outward, SURFACE_OFFSET * ph.dx)
+    robin = free & (w_surf > 0) & (gc_norm * ph.h > 0.5 * FREE_SURFACE_GRADIENT)
+    unknown = (~free | robin) & ~lonely
     unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])
-    diag = op.assemble_diagonal(off, c, 1.0, np.where(unknown, 0.0, 1.0), unknown)
-    rhs = np.where(unknown & ~wall, -ps["vol"] * div / dt, 0.0)
+    diag = op.assemble_diagonal(off, c, 1.0, np.where(unknown, np.where(robin, w_surf, 0.0), 1.0), unknown)
+    # a surface row carries the boundary condition only: its divergence, over a truncated
+    # support, is mostly the truncation (as with p = 0 imposed on the particle)
+    rhs = np.where(unknown & ~wall & ~robin, -ps["vol"] * div / dt, 0.0)
     rhs += np.where(unknown & wall, op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt), 0.0)
     closed = dist.count(int(free.sum())) == 0
     if closed:

@@ -310,6 +310,29 @@ def wall_pressure_source(offsets, indices, x, v, rho, weights, is_wall, dt):
 
 
 @njit(cache=True)
+def surface_weights(offsets, indices, x, weights, free, normal, delta):
+    r"""w_i = \sum_j c_ij (r_ij . n_i) / delta for free-surface particles (0 elsewhere).
+
+    With :math:`w_i p_i` added to its row, a free-surface particle sees p = 0 at the
+    surface, a distance delta beyond it along its outward normal n_i, instead of at its
+    own centre: a pressure linear in the depth that vanishes at the surface then solves
+    the row exactly, which removes the first-order offset rho g delta of imposing p = 0
+    on the particle itself."""
+    n = len(offsets) - 1
+    out = np.zeros(n)
+    for i in range(n):
+        if not free[i]:
+            continue
+        acc = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            acc += weights[k] * ((x[i, 0] - x[j, 0]) * normal[i, 0] + (x[i, 1] - x[j, 1]) * normal[i, 1]
+                                 + (x[i, 2] - x[j, 2]) * normal[i, 2])
+        out[i] = acc / delta
+    return out
+
+
+@njit(cache=True)
 def gradient(offsets, indices, x, p, vol, corr, h):
     r"""(grad p)_i = L_i \sum_j V_j (p_j - p_i) grad W_ij: exact for linear p where
     the correction L_i is available."""
