@@ -40,19 +40,27 @@ DAM_CI = ["spacing_m=0.01", "geometry.tank_depth_m=0.1"]
     ("hydrostatic", 2, []),
     ("hydrostatic", 3, []),
     ("dam-break", 2, DAM_CI),
+    ("dam-break", 3, DAM_CI),
     ("dam-break", 4, DAM_CI),
-    # periodic along the cut axis, slabs of two particle layers on 3 ranks
+    # periodic along the cut axis; slabs of two particle layers on 3 ranks, shorter than
+    # the halo on 4
+    ("poiseuille-bingham", 2, ["fluid.yield_stress_pa=15"]),
     ("poiseuille-bingham", 3, ["fluid.yield_stress_pa=15"]),
+    ("poiseuille-bingham", 4, ["fluid.yield_stress_pa=15"]),
 ])
 def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     """Positions, velocities and pressures after 12 steps on N ranks equal the 1-rank
-    run to 1e-8 relative (CG tolerances 1e-10), with the same CG iteration counts."""
+    run to 1e-8 relative (CG tolerances 1e-10), with the same CG iteration counts to
+    within one iteration per solve on average: the sums run in another order on another
+    rank count, so a solve that ends within rounding of its tolerance can take one
+    iteration more or less (seen only in the closed periodic channel, whose pressure is
+    fixed up to a constant)."""
     args = ["solver.max_steps=12", *EXACT, *sets]
     one, f1 = _run(tmp_path, "one", 1, case, *args)
     many, fn = _run(tmp_path, "many", nprocs, case, *args)
     assert many["ranks"] == nprocs and many["steps"] == one["steps"] == 12
-    assert many["pressure_cg_iterations_mean"] == one["pressure_cg_iterations_mean"]
-    assert many["viscous_cg_iterations_mean"] == one["viscous_cg_iterations_mean"]
+    for k in ("pressure_cg_iterations_mean", "viscous_cg_iterations_mean"):
+        assert abs(many[k] - one[k]) <= 1.0, (k, many[k], one[k])
     for k in ("x", "v", "p"):
         a, b = f1[k][()], fn[k][()]
         err = np.abs(a - b).max() / np.abs(a).max()
