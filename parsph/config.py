@@ -71,7 +71,7 @@ __all__ = [
 ]
 
 #: The tables of a configuration, in the order they are validated and written.
-SECTIONS = ("fluid", "solver", "walls", "output", "parallel", "geometry")
+SECTIONS = ("fluid", "solver", "walls", "fibres", "output", "parallel", "geometry")
 
 
 class ConfigError(Exception):
@@ -341,6 +341,15 @@ SCHEMA: tuple[Param, ...] = (
           "viscous solve (1: viscosity from the start of the step)", min=1),
     Param("solver.max_steps", int, 0, "", "most time steps, 0 for no limit", min=0),
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
+    Param("fibres.length_m", float, 0.03, "m", "fibre length L0", min=0.0, min_inclusive=False),
+    Param("fibres.diameter_m", float, 0.00055, "m", "fibre diameter d_f", min=0.0, min_inclusive=False),
+    Param("fibres.density_kg_m3", float, 7850.0, "kg/m^3", "density of the fibre steel",
+          min=0.0, min_inclusive=False),
+    Param("fibres.volume_fraction", float, 0.0, "",
+          "fibre volume fraction Vf; the seed's count is round(Vf x fluid particles)",
+          min=0.0, max=0.1, max_inclusive=False),
+    Param("fibres.count", int, 0, "", "number of fibres; overrides the volume fraction when > 0",
+          min=0),
     Param("output.interval_s", float, 0.1, "s", "simulated time between snapshots",
           min=0.0, min_inclusive=False),
     Param("output.quiet", bool, False, "", "log warnings only"),
@@ -725,7 +734,13 @@ def config_from_dict(data: Mapping[str, Any], source: str | None = None) -> Any:
     ConfigError
     """
     case, changes = _document_changes(data, source)
-    return _build(case, changes, {k: source for k in changes} if source else None)
+    try:
+        return _build(case, changes, {k: source for k in changes} if source else None)
+    except ConfigError as e:
+        # the cross-key checks name no single key's source: put the document in front
+        if source and not e.message.startswith(f"{source}: "):
+            raise ConfigError(f"{source}: {e.message}", e.key) from None
+        raise
 
 
 # ---------------------------------------------------------------------------

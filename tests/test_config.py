@@ -241,7 +241,7 @@ BAD_OVERRIDES = [
      "unknown section 'flud' in key 'flud.viscosity_pa_s'; did you mean 'fluid.viscosity_pa_s'?"),
     ("hydrostatic", ["numerics.order=2"],
      "unknown section 'numerics' in key 'numerics.order'; "
-     "tables are: fluid, solver, walls, output, parallel, geometry"),
+     "tables are: fluid, solver, walls, fibres, output, parallel, geometry"),
     ("hydrostatic", ["walls=true"], "'walls' is a table, not a key; its keys: slip"),
     # a geometry key of another case
     ("hydrostatic", ["geometry.tank_length_m=1"],
