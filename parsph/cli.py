@@ -138,7 +138,13 @@ def _cmd_run(args, comm) -> int:
         if e.name != "parsph.simulation":
             raise
         return _error(comm, "the solver (parsph.simulation) is not installed in this version")
-    simulation.run(cfg, out_dir, comm)
+    from .fibres import FibrePlacementError
+
+    try:
+        simulation.run(cfg, out_dir, comm)
+    except FibrePlacementError as e:
+        # raised while building the case, the same on every rank (same seed, same input)
+        return _error(comm, str(e))
     return 0
 
 

@@ -1097,3 +1097,39 @@ register_case(
      "spacing_m": 0.005, "end_time_s": 0.25},
     check=_check_dam_break,
 )
+
+
+def _check_shear_fibre(cfg: Any) -> str | None:
+    g, f = cfg.geometry, cfg.fibres
+    # ten spacings across the gap 2H
+    coarse = check_resolution(cfg, ["half_width_m"], particles_across=5)
+    if coarse:
+        return coarse
+    if f.count or f.volume_fraction:
+        return (f"fibres.count = {f.count}, fibres.volume_fraction = {_show(f.volume_fraction)}: "
+                f"the shear-fibre case places its own five fibres; leave both at 0")
+    if not f.length_m < g.half_width_m:
+        return (f"fibres.length_m = {_show(f.length_m)}: must be shorter than "
+                f"geometry.half_width_m = {_show(g.half_width_m)} (the fibres turn between the plates)")
+    if not f.length_m < 0.5 * g.length_m:
+        return (f"fibres.length_m = {_show(f.length_m)}: must be shorter than half the periodic "
+                f"length geometry.length_m = {_show(g.length_m)}")
+    if not 4 * cfg.h_over_dx * cfg.spacing_m < g.depth_m:
+        return (f"geometry.depth_m = {_show(g.depth_m)}: the periodic depth must exceed two kernel "
+                f"supports, 4 h = {_show(4 * cfg.h_over_dx * cfg.spacing_m)} m")
+    return None
+
+
+register_case(
+    "shear-fibre",
+    "fibres in simple shear between moving plates, periodic along x and z; "
+    "angle against Jeffery's cot(phi) = cot(phi0) + gdot t",
+    [_length("half_width_m", 0.04, "half-width H of the gap (plates at y = +-H)"),
+     _length("length_m", 0.12, "periodic length along x"),
+     _length("depth_m", 0.03, "periodic extent along z"),
+     Param("geometry.shear_rate_1_s", float, 1.0, "1/s", "shear rate gdot (plates at +-gdot H)",
+           min=0.0, min_inclusive=False)],
+    {"gravity_m_s2": (0.0, 0.0, 0.0), "fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 10.0,
+     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.005, "end_time_s": 10.0},
+    check=_check_shear_fibre,
+)

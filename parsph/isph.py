@@ -22,7 +22,9 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
 5. corrector :math:`u^{n+1} = u^* - \Delta t \nabla p / \rho` with the corrected
    gradient (Bonet & Lok 1999);
 6. advection :math:`x^{n+1} = x^n + \Delta t u^{n+1}`, then particle shifting against
-   volume drift and clumping (Lind et al. 2012), away from the free surface;
+   volume drift and clumping (Lind et al. 2012), away from the free surface and not on
+   fibre ends (they follow the flow); the fibres are then restored to their length
+   (:func:`parsph.fibres.hold_length`);
 7. migration of the particles to their new owners.
 
 The physics asks the :class:`decomposition.Distributor` for halos and reductions and
@@ -37,7 +39,8 @@ import numpy as np
 from decomposition import Distributor, ParticleSet
 
 from . import operators as op
-from .kinds import WALL
+from .fibres import hold_length
+from .kinds import FIBRE_END, WALL
 from .neighbours import build_neighbours
 from .rheology import apparent_viscosity
 
@@ -84,6 +87,7 @@ class Physics:
     lattice_density: float     # sum_j V_j W_ij of a full cubic lattice (about 0.99)
     picard_iterations: int = 1  # viscosity <-> viscous solve passes per step
     laplacian_factor: float = 1.0  # lattice normalisation of the viscous Laplacian
+    fibre_length: float = 0.0  # fibre length L0, m
 
 
 @dataclass
@@ -95,6 +99,7 @@ class StepReport:
     viscous_residual: float
     free_surface: int
     max_speed: float
+    fibre_stretch: float = 0.0  # largest |L - L0| / L0 of a fibre before the correction
 
 
 class CGFailure(RuntimeError):
@@ -233,13 +238,15 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[Pa
     if ph.shifting > 0:
         speed = np.sqrt((v_new ** 2).sum(axis=1))
         # near the free surface the concentration gradient is the surface itself
-        interior = moving & ~free & (gc_h < 0.5 * FREE_SURFACE_GRADIENT)
+        interior = moving & ~free & (gc_h < 0.5 * FREE_SURFACE_GRADIENT) & (ps["kind"] != FIBRE_END)
         x_new[interior] -= (ph.shifting * h * dt * speed[interior])[:, None] * gc[interior]
+    stretch = hold_length(x_new, v_new, ps.groups, ps.ids, ph.fibre_length, dist.box)
     ps["x"], ps["v"] = x_new, v_new
 
     report = StepReport(dt, pre.iterations, vis_iters, pre.residual, vis.residual,
                         dist.count(int(free.sum())),
-                        dist.max(np.sqrt((v_new ** 2).sum(axis=1)), empty=0.0))
+                        dist.max(np.sqrt((v_new ** 2).sum(axis=1)), empty=0.0),
+                        dist.max(np.array([stretch]), empty=0.0))
     # 7. migration
     return dist.migrate(ps), report
 

@@ -14,7 +14,8 @@ from . import __version__
 from . import operators as op
 from .cases import BUILDERS
 from .isph import Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
-from .kinds import FLUID, WALL
+from .fibres import fibre_count, length_error, place_fibres
+from .kinds import FIBRE_END, FLUID, WALL
 from .neighbours import build_neighbours
 
 
@@ -36,19 +37,33 @@ def physics_from_config(cfg) -> Physics:
         picard_iterations=s.picard_iterations,
         lattice_density=lattice_kernel_sum(cfg.h_over_dx),
         laplacian_factor=lattice_laplacian_factor(cfg.h_over_dx),
+        fibre_length=cfg.fibres.length_m,
     )
 
 
 def initial_particles(cfg, comm):
-    """The case's particles, each rank keeping those in its share of the box."""
+    """The case's particles, each rank keeping those in its share of the box. Fibres
+    (``[fibres]``) are placed at random among the fluid unless the case placed its own."""
     case = BUILDERS[cfg.case]
     box, fields = case.setup(cfg)
+    if not np.any(fields["kind"] == FIBRE_END):
+        count = fibre_count(cfg, int(np.sum(fields["kind"] == FLUID)))
+        # every rank draws the same fibres from the same seed
+        fields = place_fibres(fields, cfg, count, np.random.default_rng(cfg.seed), box)
     dist = Distributor(box, axis=cfg.parallel.axis, comm=comm,
                        rebalance_threshold=cfg.parallel.rebalance_threshold)
     # every rank builds the same global set and keeps an even share of it by id;
     # migration then sends each particle to its slab owner
     n = len(fields["id"])
-    mine = slice(comm.rank * n // comm.size, (comm.rank + 1) * n // comm.size)
+    # a group (a fibre's two ends) must start on one rank: share out by the group's
+    # lowest index
+    lead = np.arange(n)
+    grouped = np.flatnonzero(fields.get("group", np.full(n, -1)) >= 0)
+    if len(grouped):
+        first = np.full(int(fields["group"].max()) + 1, n)
+        np.minimum.at(first, fields["group"][grouped], grouped)
+        lead[grouped] = first[fields["group"][grouped]]
+    mine = (lead >= comm.rank * n // comm.size) & (lead < (comm.rank + 1) * n // comm.size)
     ps = dist.migrate(ParticleSet({k: v[mine] for k, v in fields.items()}))
     ps, _ = dist.rebalance(ps, work(ps), force=True)
     return case, dist, ps, n
@@ -91,6 +106,8 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     rho0 = mean_interior_density(ps, dist, ph)
     t, steps = 0.0, 0
     p_iters, v_iters, history = [], [], []
+    n_fibres = dist.count(int(np.sum(ps["kind"] == FIBRE_END))) // 2
+    stretch_max, length_error_max = 0.0, 0.0
     t0 = time.perf_counter()
     last_print = t0
     while t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0 or steps < cfg.solver.max_steps):
@@ -100,6 +117,10 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         steps += 1
         if hasattr(case, "history"):
             history.append((t, case.history(ps, dist, cfg)))
+        if n_fibres:
+            stretch_max = max(stretch_max, rep.fibre_stretch)
+            length_error_max = max(length_error_max, dist.max(np.array([length_error(
+                ps["x"], ps.groups, ps.ids, cfg.fibres.length_m, dist.box)])))
         p_iters.append(rep.pressure_iterations)
         v_iters.append(rep.viscous_iterations)
         if steps % 20 == 0:
@@ -121,7 +142,7 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         "parsph_version": __version__,
         "particles": n_total,
         "fluid_particles": n_fluid,
-        "fibres": 0,
+        "fibres": n_fibres,
         "ranks": comm.size,
         "steps": steps,
         "simulated_time_s": t,
@@ -134,6 +155,11 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         "volume_drift": drift,
         "spacing_m": cfg.spacing_m,
     }
+    if n_fibres:
+        # the stretch the flow gives a fibre in one step, and what is left after the
+        # constraint (and the migration): relative to L0
+        summary["fibre_stretch_per_step_max"] = stretch_max
+        summary["fibre_length_error_max"] = length_error_max
     summary.update(case.metrics(ps, dist, cfg, history))
     summary["config"] = cfg.to_dict()
     if comm.rank == 0:

@@ -2,10 +2,11 @@
 computes its metrics against its reference."""
 from __future__ import annotations
 
-from . import dam_break, hydrostatic, poiseuille
+from . import dam_break, hydrostatic, poiseuille, shear_fibre
 
 BUILDERS = {
     "hydrostatic": hydrostatic,
     "poiseuille-bingham": poiseuille,
     "dam-break": dam_break,
+    "shear-fibre": shear_fibre,
 }

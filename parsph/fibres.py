@@ -1,0 +1,261 @@
+r"""Short steel fibres as pairs of end particles held at the fibre length.
+
+A fibre (Kulasegaram & Karihaloo 2013; Deeb et al. 2014) is two SPH particles of kind
+``FIBRE_END`` that share a ``group`` id (the fibre id). They are moved by the flow like
+the particles around them; after each step the constraint of :func:`hold_length`
+restores their distance to L0 and removes their relative velocity along the fibre, so
+that a fibre turns with the flow as a rigid rod of xi = 1 (Jeffery 1922 with an infinite
+aspect ratio): in simple shear, cot(phi) = cot(phi0) + gdot t (REFERENCES.md).
+
+An end particle takes the place of one matrix particle: it keeps that particle's volume
+dx^3 and carries the matrix mass of it plus half the fibre's excess mass,
+
+    m_end = rho_matrix dx^3 + (rho_steel - rho_matrix) V_f / 2,   V_f = pi d_f^2 L0 / 4,
+
+so the two ends together carry the fibre's mass and the mixture's mass is conserved.
+
+The two ends of a fibre always live on one rank (the decomposition migrates a group by
+its midpoint), so the constraint is local and a fibre split across a slab face behaves
+exactly as on one rank.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from decomposition import Box
+from decomposition.groups import group_members
+
+from .kernels import w_wendland
+from .kinds import FIBRE_END, FLUID, WALL
+from .neighbours import build_neighbours
+
+#: an end is clear of the walls when no wall particle is nearer than this many spacings
+WALL_CLEARANCE = 1.5
+#: an end is inside the fluid when the fluid's kernel sum there, sum_j W(r_j, h = dx) dx^3
+#: (1 in the bulk, 1/2 on a flat surface), is at least this: about 0.6 dx below a free
+#: surface (a smooth measure; a count of neighbours jumps with the lattice offset)
+INSIDE_FILL = 0.9
+#: draws per fibre before the placement gives up (a region too small for the fibres)
+MAX_DRAWS_PER_FIBRE = 200
+
+
+class FibrePlacementError(ValueError):
+    """The fibres asked for do not fit inside the fluid."""
+
+
+def fibre_count(cfg, n_fluid: int) -> int:
+    """The number of fibres: ``fibres.count`` when given, else round(Vf x n_fluid), the
+    seed's rule (Deeb et al. 2014: 118 and 590 fibres for Vf = 0.5% and 2.5% of 23,581
+    particles)."""
+    if cfg.fibres.count > 0:
+        return int(cfg.fibres.count)
+    return int(np.floor(cfg.fibres.volume_fraction * n_fluid + 0.5))
+
+
+def fibre_volume(cfg) -> float:
+    """pi d_f^2 L0 / 4, m^3."""
+    return np.pi * cfg.fibres.diameter_m ** 2 * cfg.fibres.length_m / 4.0
+
+
+def end_mass(cfg, matrix_mass: np.ndarray, matrix_density: np.ndarray) -> np.ndarray:
+    """The mass of an end particle that replaces a matrix particle (module docstring)."""
+    return matrix_mass + 0.5 * (cfg.fibres.density_kg_m3 - matrix_density) * fibre_volume(cfg)
+
+
+def random_directions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """n unit vectors uniform on the sphere (normalised Gaussian triples: isotropic,
+    not biased to the lattice axes)."""
+    p = rng.standard_normal((n, 3))
+    return p / np.linalg.norm(p, axis=1)[:, None]
+
+
+def _periodic_images(x: np.ndarray, box: Box | None, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """``x`` with the images of the particles within ``reach`` of a periodic face, and
+    the index of the particle each row is (an image of)."""
+    index = np.arange(len(x))
+    if box is None:
+        return x, index
+    for axis, periodic in enumerate(box.periodic):
+        if not periodic:
+            continue
+        span = box.hi[axis] - box.lo[axis]
+        lo = x[:, axis] < box.lo[axis] + reach
+        hi = x[:, axis] > box.hi[axis] - reach
+        up, down = x[lo].copy(), x[hi].copy()
+        up[:, axis] += span
+        down[:, axis] -= span
+        x = np.concatenate([x, up, down])
+        index = np.concatenate([index, index[lo], index[hi]])
+    return x, index
+
+
+def _end_sites(ends: np.ndarray, x: np.ndarray, fluid: np.ndarray, wall: np.ndarray,
+               dx: float, box: Box | None) -> tuple[np.ndarray, list]:
+    """For each candidate end (one neighbour search for all): whether it may hold a
+    fibre end (inside the fluid by ``INSIDE_FILL`` and no wall particle within
+    ``WALL_CLEARANCE`` dx), and its fluid particles within one spacing, nearest first
+    (across the periodic faces of ``box``)."""
+    xi, image_of = _periodic_images(x, box, 2.0 * dx)
+    fluid, wall = fluid[image_of], wall[image_of]
+    pts = np.ascontiguousarray(np.concatenate([ends, xi]))
+    off, idx, r = build_neighbours(pts, 2.0 * dx, len(ends))
+    ok = np.zeros(len(ends), bool)
+    near = []
+    for i in range(len(ends)):
+        j, d = idx[off[i]:off[i + 1]] - len(ends), r[off[i]:off[i + 1]]
+        keep = j >= 0
+        j, d = j[keep], d[keep]
+        fill = sum(w_wendland(dj, dx) for dj in d[fluid[j]]) * dx ** 3
+        ok[i] = fill >= INSIDE_FILL and not np.any(wall[j] & (d < WALL_CLEARANCE * dx))
+        close = fluid[j] & (d < dx)
+        near.append(image_of[j[close][np.argsort(d[close], kind="stable")]])
+    return ok, near
+
+
+def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: Box | None = None,
+                 midpoints: np.ndarray | None = None,
+                 directions: np.ndarray | None = None) -> dict:
+    """Turn pairs of fluid particles of a case's global ``fields`` into fibres.
+
+    Each fibre gets a midpoint (uniform over the fluid: a random fluid particle's cell,
+    jittered uniformly within it) and a direction (uniform on the sphere), unless the
+    caller gives them; its ends at midpoint -+ L0/2 p must each lie inside the fluid
+    (the fluid's kernel sum there at least ``INSIDE_FILL``) and have no wall particle within
+    ``WALL_CLEARANCE`` spacings, and no end placed before may lie within half a spacing.
+    The nearest free fluid particle to each end becomes the
+    end particle, moved exactly onto the end. Random draws are repeated (up to
+    ``MAX_DRAWS_PER_FIBRE`` per fibre) until every fibre fits; given midpoints and
+    directions must fit as they are. The draws come in batches, in order, so the result
+    depends on the seed alone.
+
+    ``box`` gives the periodic axes (the fluid continues across them).
+
+    Returns new fields with ``group`` (fibre id 0..count-1, -1 elsewhere), ``kind``
+    ``FIBRE_END`` on the ends, and the end masses of :func:`end_mass`.
+    """
+    x = fields["x"].copy()
+    kind = fields["kind"].copy()
+    m = fields["m"].copy()
+    group = fields.get("group", np.full(len(x), -1, np.int64)).copy()
+    if count == 0:
+        return {**fields, "group": group}
+    dx, L0 = cfg.spacing_m, cfg.fibres.length_m
+    fluid = kind == FLUID
+    wall = kind == WALL
+    fluid_idx = np.flatnonzero(fluid)
+    if len(fluid_idx) < 2 * count:
+        raise FibrePlacementError(f"{count} fibres need {2 * count} fluid particles as ends; "
+                                  f"the case has {len(fluid_idx)}")
+    given = midpoints is not None
+    taken = np.zeros(len(x), bool)
+    placed, draws = 0, 0
+    while placed < count:
+        if given:
+            mid = np.asarray(midpoints, float).reshape(count, 3)
+            p = np.asarray(directions, float).reshape(count, 3)
+            p = p / np.linalg.norm(p, axis=1)[:, None]
+        else:
+            if draws >= MAX_DRAWS_PER_FIBRE * count:
+                raise FibrePlacementError(
+                    f"could place only {placed} of {count} fibres of length {L0} m inside the fluid "
+                    f"clear of the walls after {draws} random draws: the fluid region is too "
+                    f"small or too thin for fibres.length_m = {L0} m")
+            batch = max(2 * (count - placed), 16)
+            mid = x[rng.choice(fluid_idx, batch)] + (rng.random((batch, 3)) - 0.5) * dx
+            p = random_directions(rng, batch)
+            draws += batch
+        ends = np.concatenate([mid - 0.5 * L0 * p, mid + 0.5 * L0 * p])
+        ok, near = _end_sites(ends, x, fluid, wall, dx, box)
+        k = len(mid)
+        for f in range(k):
+            if placed == count:
+                break
+            site = []
+            for e in (f, f + k):
+                free = near[e][~taken[near[e]]] if ok[e] else near[e][:0]
+                site.append(free[0] if len(free) else -1)
+            if min(site) >= 0 and placed:
+                # not on top of an end placed before (the sites are lattice particles,
+                # but the ends moved onto exact positions)
+                sep = ends[[f, f + k], None, :] - x[taken][None]
+                if box is not None:
+                    sep = box.minimum_image(sep.reshape(-1, 3))
+                gap = np.sqrt((sep ** 2).sum(-1)).min()
+                if gap < 0.5 * dx:
+                    site = [-1, -1]
+            if min(site) < 0 or site[0] == site[1]:
+                if given:
+                    raise FibrePlacementError(
+                        f"fibre {f} at midpoint {mid[f].tolist()} m along {p[f].tolist()} does not "
+                        f"fit inside the fluid clear of the walls")
+                continue
+            x[site] = ends[[f, f + k]]
+            taken[site] = True
+            kind[site] = FIBRE_END
+            group[site] = placed
+            placed += 1
+    ends = np.flatnonzero(kind == FIBRE_END)
+    m[ends] = end_mass(cfg, m[ends], fields["rho"][ends])
+    rho = fields["rho"].copy()
+    rho[ends] = m[ends] / fields["vol"][ends]
+    return {**fields, "x": x, "kind": kind, "m": m, "rho": rho, "group": group}
+
+
+def fibre_pairs(groups: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The local fibres: ``(fibre ids, end A, end B)`` with A and B local indices, A the
+    end with the lower particle id (so a fibre's direction does not depend on the order
+    of the particles on a rank)."""
+    labels, offsets, members = group_members(groups)
+    if np.any(np.diff(offsets) != 2):
+        bad = labels[np.diff(offsets) != 2][:5]
+        raise RuntimeError(f"fibres {bad.tolist()} do not have exactly two ends on this rank")
+    a, b = members[offsets[:-1]], members[offsets[:-1] + 1]
+    swap = ids[a] > ids[b]
+    a, b = np.where(swap, b, a), np.where(swap, a, b)
+    return labels, a, b
+
+
+def hold_length(x: np.ndarray, v: np.ndarray, groups: np.ndarray, ids: np.ndarray,
+                length: float, box: Box) -> float:
+    r"""Restore every local fibre to the length L0, in place; returns the largest
+    |L - L0| / L0 before the correction (0 with no fibres).
+
+    With p = (x_B - x_A) / |x_B - x_A| (minimum image on periodic axes) and the midpoint
+    M = (x_A + x_B) / 2 kept:
+
+        x_A <- M - (L0/2) p,   x_B <- M + (L0/2) p,
+        v_A <- v_A + ((v_B - v_A) . p) p / 2,   v_B <- v_B - ((v_B - v_A) . p) p / 2,
+
+    a symmetric correction along the axis that conserves the fibre's momentum (equal end
+    masses) and leaves the ends no relative velocity along it.
+    """
+    _, a, b = fibre_pairs(groups, ids)
+    if len(a) == 0:
+        return 0.0
+    d = box.minimum_image(x[b] - x[a])
+    L = np.linalg.norm(d, axis=1)
+    p = d / L[:, None]
+    mid = x[a] + 0.5 * d
+    x[a] = mid - 0.5 * length * p
+    x[b] = mid + 0.5 * length * p
+    dv = ((v[b] - v[a]) * p).sum(axis=1)[:, None] * p
+    v[a] += 0.5 * dv
+    v[b] -= 0.5 * dv
+    return float(np.abs(L / length - 1.0).max())
+
+
+def length_error(x: np.ndarray, groups: np.ndarray, ids: np.ndarray, length: float, box: Box) -> float:
+    """The largest |L - L0| / L0 over the local fibres (0 with none)."""
+    _, a, b = fibre_pairs(groups, ids)
+    if len(a) == 0:
+        return 0.0
+    L = np.linalg.norm(box.minimum_image(x[b] - x[a]), axis=1)
+    return float(np.abs(L / length - 1.0).max())
+
+
+def directions(x: np.ndarray, groups: np.ndarray, ids: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray]:
+    """The local fibres' ids and unit directions p = (x_B - x_A)/|x_B - x_A| (A the end
+    with the lower particle id)."""
+    labels, a, b = fibre_pairs(groups, ids)
+    d = box.minimum_image(x[b] - x[a])
+    return labels, d / np.linalg.norm(d, axis=1)[:, None]

@@ -1,0 +1,153 @@
+"""Fibres: the count, the random placement, and the length constraint (serial)."""
+import numpy as np
+import pytest
+
+from decomposition import Box
+from parsph.config import load_config
+from parsph.fibres import (FibrePlacementError, end_mass, fibre_count, fibre_pairs, fibre_volume,
+                           hold_length, length_error, place_fibres)
+from parsph.geometry import box_wall_normals, lattice, wall_shell
+from parsph.kinds import FIBRE_END, FLUID, WALL
+from parsph.cases.common import particle_fields
+from parsph.cases.shear_fibre import reference
+
+
+def _cfg(*sets):
+    return load_config("dam-break", ["geometry.tank_depth_m=0.1", *sets])
+
+
+@pytest.mark.parametrize("vf,expected", [(0.005, 118), (0.025, 590)])
+def test_count_from_volume_fraction_as_in_the_seed(vf, expected):
+    """Deeb et al. (2014): 118 and 590 fibres for 23,581 particles."""
+    assert fibre_count(_cfg(f"fibres.volume_fraction={vf}"), 23581) == expected
+
+
+def test_count_given_directly_wins():
+    assert fibre_count(_cfg("fibres.volume_fraction=0.025", "fibres.count=7"), 23581) == 7
+    assert fibre_count(_cfg(), 23581) == 0
+
+
+def _cube(side, dx, rho=2400.0):
+    fluid = lattice((0, 0, 0), (side, side, side), dx)
+    wall = wall_shell((0, 0, 0), (side, side, side), dx, 2)
+    return particle_fields(fluid, wall, dx, rho, *box_wall_normals(wall, (0, 0, 0), (side, side, side)))
+
+
+def _ends(fields):
+    _, a, b = fibre_pairs(fields["group"], fields["id"])
+    return fields["x"][a], fields["x"][b]
+
+
+def test_random_fibres_are_isotropic_inside_the_fluid_and_clear_of_walls():
+    """3000 fibres of 10 mm in a 0.3 m cube (dx = 1 cm): directions uniform on the
+    sphere (each |p_i| has mean 1/2 and <p p> = I/3 within 4 sampling errors; no
+    clustering on lattice directions), every end inside the fluid and at least 1.5 dx
+    from every wall particle, the length exact, the mass of the mixture plus the fibres'
+    excess conserved."""
+    dx, side, n = 0.01, 0.3, 3000
+    cfg = _cfg("spacing_m=0.01", "fibres.length_m=0.01")
+    fields = _cube(side, dx)
+    out = place_fibres(fields, cfg, n, np.random.default_rng(3))
+    a, b = _ends(out)
+    assert len(a) == n and (out["kind"] == FIBRE_END).sum() == 2 * n
+    p = (b - a) / np.linalg.norm(b - a, axis=1)[:, None]
+    sigma = np.sqrt(1 / 12 / n)  # the standard deviation of the mean of |p_i| (uniform on [0, 1])
+    assert np.all(np.abs(np.abs(p).mean(axis=0) - 0.5) < 4 * sigma), np.abs(p).mean(axis=0)
+    a2 = p.T @ p / n
+    assert np.abs(a2 - np.eye(3) / 3).max() < 4 * np.sqrt(4 / 45 / n)
+    # a lattice-biased generator would put many fibres within a few degrees of an axis:
+    # uniform on the sphere, P(max |p_i| > cos 5 deg) = 3 (1 - cos 5 deg) = 1.1%
+    near_axis = (np.abs(p).max(axis=1) > np.cos(np.radians(5))).mean()
+    assert near_axis < 0.011 + 4 * np.sqrt(0.011 / n)
+    np.testing.assert_allclose(np.linalg.norm(b - a, axis=1), 0.01, rtol=1e-12)
+    inside = (0 < np.concatenate([a, b])) & (np.concatenate([a, b]) < side)
+    assert inside.all()
+    wall = out["x"][out["kind"] == WALL]
+    e = np.concatenate([a, b])
+    dmin = np.sqrt(((e[:, None, :] - wall[None, ::7, :]) ** 2).sum(-1)).min()
+    assert dmin >= 1.5 * dx * (1 - 1e-12)
+    m0 = fields["m"].sum() + n * (cfg.fibres.density_kg_m3 - 2400.0) * fibre_volume(cfg)
+    assert out["m"].sum() == pytest.approx(m0, rel=1e-12)
+    np.testing.assert_allclose(out["m"][out["kind"] == FIBRE_END],
+                               end_mass(cfg, 2400.0 * dx ** 3, 2400.0), rtol=1e-14)
+    assert len(out["x"]) == len(fields["x"])  # ends replace fluid particles
+
+
+def test_placement_repeats_with_the_seed():
+    cfg = _cfg("spacing_m=0.01")
+    fields = _cube(0.2, 0.01)
+    one = place_fibres(fields, cfg, 50, np.random.default_rng(5))
+    two = place_fibres(fields, cfg, 50, np.random.default_rng(5))
+    other = place_fibres(fields, cfg, 50, np.random.default_rng(6))
+    np.testing.assert_array_equal(one["x"], two["x"])
+    np.testing.assert_array_equal(one["group"], two["group"])
+    assert not np.array_equal(one["group"], other["group"])
+
+
+def test_fibres_that_do_not_fit_get_a_clear_error():
+    cfg = _cfg("spacing_m=0.01", "fibres.length_m=0.3")
+    with pytest.raises(FibrePlacementError, match="too small or too thin"):
+        place_fibres(_cube(0.1, 0.01), cfg, 3, np.random.default_rng(1))
+    with pytest.raises(FibrePlacementError, match="fluid particles as ends"):
+        place_fibres(_cube(0.03, 0.01), cfg, 100, np.random.default_rng(1))
+
+
+def _stretched(rng, n, L0, box):
+    lo, hi = np.array(box.lo), np.array(box.hi)
+    mid = rng.random((n, 3)) * (hi - lo) + lo
+    p = rng.standard_normal((n, 3))
+    p /= np.linalg.norm(p, axis=1)[:, None]
+    L = L0 * (1 + 0.05 * rng.standard_normal(n))
+    x = np.concatenate([mid - 0.5 * L[:, None] * p, mid + 0.5 * L[:, None] * p])
+    v = rng.standard_normal((2 * n, 3))
+    ids = rng.permutation(2 * n).astype(np.int64)
+    groups = np.concatenate([np.arange(n), np.arange(n)]).astype(np.int64)
+    order = rng.permutation(2 * n)  # the ends in any order on the rank
+    return x[order], v[order], groups[order], ids[order], mid
+
+
+def test_hold_length_restores_the_length_and_keeps_midpoint_and_momentum():
+    """After the correction |L - L0| / L0 is at rounding level (the issue asks < 1e-6),
+    the midpoint and the fibre's momentum are unchanged, the ends have no relative
+    velocity along the fibre and the relative velocity across it is untouched; on a
+    periodic axis a fibre split by the wrap is handled through the minimum image."""
+    rng = np.random.default_rng(11)
+    L0 = 0.03
+    box = Box((0, 0, 0), (0.2, 0.2, 0.2), periodic=(True, False, False))
+    x, v, groups, ids, _ = _stretched(rng, 500, L0, box)
+    # put some ends on the far side of the wrap along x
+    wrap = rng.random(len(x)) < 0.2
+    x[wrap, 0] += 0.2
+    x0, v0 = x.copy(), v.copy()
+    stretch = hold_length(x, v, groups, ids, L0, box)
+    assert 0.05 < stretch < 0.5
+    assert length_error(x, groups, ids, L0, box) < 1e-13
+    _, a, b = fibre_pairs(groups, ids)
+    d0 = box.minimum_image(x0[b] - x0[a])
+    d = box.minimum_image(x[b] - x[a])
+    p = d / np.linalg.norm(d, axis=1)[:, None]
+    np.testing.assert_allclose(x[a] + 0.5 * d, x0[a] + 0.5 * d0, atol=1e-15)
+    np.testing.assert_allclose(p, d0 / np.linalg.norm(d0, axis=1)[:, None], atol=1e-14)
+    np.testing.assert_allclose(v[a] + v[b], v0[a] + v0[b], atol=1e-14)
+    rel, rel0 = v[b] - v[a], v0[b] - v0[a]
+    assert np.abs((rel * p).sum(axis=1)).max() < 1e-14
+    across = lambda w: w - (w * p).sum(axis=1)[:, None] * p
+    np.testing.assert_allclose(across(rel), across(rel0), atol=1e-14)
+
+
+def test_hold_length_does_nothing_without_fibres():
+    box = Box((0, 0, 0), (1, 1, 1))
+    x = np.random.default_rng(0).random((10, 3))
+    v = x.copy()
+    assert hold_length(x, v, np.full(10, -1, np.int64), np.arange(10), 0.03, box) == 0.0
+    np.testing.assert_array_equal(x, v)
+
+
+def test_jeffery_reference_turns_towards_the_flow():
+    """cot(phi) = cot(phi0) + gdot t: phi0 = 90 deg gives phi = 45 deg at gdot t = 1;
+    a fibre past the vertical (phi0 = 150 deg) passes 90 deg at gdot t = cot(30 deg)."""
+    assert np.degrees(reference(np.radians(90.0), 1.0)) == pytest.approx(45.0)
+    assert np.degrees(reference(np.radians(150.0), np.sqrt(3))) == pytest.approx(90.0)
+    t = np.linspace(0, 10, 50)
+    phi = reference(np.radians(120.0), t)
+    assert np.all(np.diff(phi) < 0) and phi[-1] > 0
