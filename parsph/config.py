@@ -1130,6 +1130,8 @@ register_case(
      Param("geometry.shear_rate_1_s", float, 1.0, "1/s", "shear rate gdot (plates at +-gdot H)",
            min=0.0, min_inclusive=False)],
     {"gravity_m_s2": (0.0, 0.0, 0.0), "fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 10.0,
-     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.005, "end_time_s": 10.0},
+     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.005, "end_time_s": 10.0,
+     # 500 steps to gdot t = 10; the angle error is the same as with 0.01 s (1.5%)
+     "solver.dt_max_s": 0.02},
     check=_check_shear_fibre,
 )

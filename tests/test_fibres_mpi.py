@@ -24,14 +24,14 @@ def _run(tmp_path, name, nprocs, case, *sets, timeout=900):
 def test_shear_fibre_follows_jeffery(tmp_path):
     """Five fibres (phi0 = 30 to 150 deg) in simple shear, gdot = 1/s, to gdot t = 10,
     on 2 ranks (3,168 particles, dx = 5 mm): the angle follows cot(phi) = cot(phi0) +
-    gdot t within 2% of each fibre's angle change (1.55% measured, the 30 deg fibre),
+    gdot t within 2% of each fibre's angle change (1.46% measured, the 30 deg fibre),
     the length is held to rounding after every step, and fibres cross the slab face."""
     s, _ = _run(tmp_path, "shear", 2, "shear-fibre")
     assert s["fibres"] == 5 and s["shear_strain_final"] == pytest.approx(10.0)
     assert s["angle_error_max"] < 0.02, s["angle_error_per_fibre"]
     assert s["fibre_length_error_max"] < 1e-6
     # the flow stretches a fibre by gdot dt sin(phi) cos(phi) per step before the correction
-    assert 1e-3 < s["fibre_stretch_per_step_max"] < 1e-2
+    assert 1e-3 < s["fibre_stretch_per_step_max"] < 2e-2
     assert s["fibre_rank_changes"] >= 2, s["fibre_rank_changes"]
     assert s["fibre_out_of_plane_max"] < 0.01
     # every fibre has turned towards the flow, none past it
@@ -62,6 +62,8 @@ def test_fibres_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     assert np.abs(f1["x"][ends] - fn["x"][ends]).max() < 1e-8 * np.abs(f1["x"]).max()
     assert many["fibre_length_error_max"] < 1e-6
     if case == "shear-fibre":
+        # a fibre crossed a slab face during the run (its midpoint changed rank)
+        assert many["fibre_rank_changes"] >= 1
         a = np.array(one["angle_history_t_s_phi_deg"])
         b = np.array(many["angle_history_t_s_phi_deg"])
         assert np.abs(a - b).max() < 1e-6  # degrees
