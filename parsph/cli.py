@@ -27,6 +27,8 @@ from .config import CASES, ConfigError, load_config, parse_value
 
 #: Exit status for a bad command line or configuration (as argparse uses).
 EXIT_USAGE = 2
+#: Exit status for a run that stopped because it went wrong (parsph.health).
+EXIT_RUN_FAILED = 3
 
 
 class _SerialComm:
@@ -139,12 +141,18 @@ def _cmd_run(args, comm) -> int:
             raise
         return _error(comm, "the solver (parsph.simulation) is not installed in this version")
     from .fibres import FibrePlacementError
+    from .health import RunFailure
 
     try:
         simulation.run(cfg, out_dir, comm)
     except FibrePlacementError as e:
         # raised while building the case, the same on every rank (same seed, same input)
         return _error(comm, str(e))
+    except RunFailure as e:
+        # raised on every rank at the same step (its test is on global numbers)
+        if comm.Get_rank() == 0:
+            print(f"parsph: run failed: {e}", file=sys.stderr, flush=True)
+        return EXIT_RUN_FAILED
     return 0
 
 

@@ -340,6 +340,8 @@ SCHEMA: tuple[Param, ...] = (
           "most fixed-point passes per step between the apparent viscosity and the "
           "viscous solve (1: viscosity from the start of the step)", min=1),
     Param("solver.max_steps", int, 0, "", "most time steps, 0 for no limit", min=0),
+    Param("solver.body_force_dt", float, 0.05, "",
+          "C of the body-force limit dt <= C sqrt(h / |g|)", min=0.0, max=1.0, min_inclusive=False),
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
     Param("fibres.length_m", float, 0.03, "m", "fibre length L0", min=0.0, min_inclusive=False),
     Param("fibres.diameter_m", float, 0.00055, "m", "fibre diameter d_f", min=0.0, min_inclusive=False),
@@ -1135,3 +1137,53 @@ register_case(
      "solver.dt_max_s": 0.02},
     check=_check_shear_fibre,
 )
+
+
+def _check_slump(cfg: Any) -> str | None:
+    g = cfg.geometry
+    coarse = check_resolution(cfg, ["cone_top_diameter_m"], particles_across=5)
+    if coarse:
+        return coarse
+    if not g.cone_top_diameter_m < g.cone_base_diameter_m:
+        return (f"geometry.cone_top_diameter_m = {_show(g.cone_top_diameter_m)}: must be smaller than "
+                f"geometry.cone_base_diameter_m = {_show(g.cone_base_diameter_m)}")
+    if not g.plate_diameter_m > g.cone_base_diameter_m + 8 * cfg.spacing_m:
+        return (f"geometry.plate_diameter_m = {_show(g.plate_diameter_m)}: must exceed the cone's base "
+                f"geometry.cone_base_diameter_m = {_show(g.cone_base_diameter_m)} by 8 spacings")
+    if g.lift_time_s > 0 and not g.lift_height_m >= 2 * cfg.spacing_m:
+        return (f"geometry.lift_height_m = {_show(g.lift_height_m)}: must be at least two spacings, "
+                f"{_show(2 * cfg.spacing_m)} m")
+    return None
+
+
+def _slump_mix(name: str, lab: str):
+    from .mixes import seed_mix
+
+    mix = seed_mix(name)
+    register_case(
+        f"slump-{name}",
+        f"slump flow (EN 12350-8) of the seed's {name.replace('mix', 'Mix ')} "
+        f"(eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa inferred "
+        f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%)",
+        [_length("cone_base_diameter_m", 0.2, "base diameter of the Abrams cone"),
+         _length("cone_top_diameter_m", 0.1, "top diameter of the Abrams cone"),
+         _length("cone_height_m", 0.3, "height of the Abrams cone"),
+         _length("plate_diameter_m", 1.0, "diameter of the base plate"),
+         Param("geometry.lift_time_s", float, 2.0, "s",
+               "time to lift the cone (EN: 1 to 3 s); 0 removes it at once", min=0.0),
+         _length("lift_height_m", 0.3, "how far the cone is lifted"),
+         Param("geometry.cone_slip", bool, True, "",
+               "the cone is a free-slip wall (wetted steel); false: no-slip, which lifts a "
+               "skin of the mix with the cone")],
+        {"fluid.density_kg_m3": round(mix.matrix_density_kg_m3, 2),
+         "fluid.viscosity_pa_s": mix.plastic_viscosity_pa_s,
+         "fluid.yield_stress_pa": round(mix.yield_stress_pa, 2),
+         "fibres.volume_fraction": mix.fibre_volume_fraction, "fibres.length_m": mix.fibre_length_m,
+         # the paper's resolution: 23,581 particles in the 5.50 L cone
+         "spacing_m": 0.00615, "end_time_s": 20.0},
+        check=_check_slump,
+    )
+
+
+_slump_mix("mix1", "760 mm")
+_slump_mix("mix2", "850 mm")

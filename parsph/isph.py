@@ -32,6 +32,7 @@ never calls MPI itself.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,7 +57,9 @@ FULL_SUPPORT = 2.8
 SURFACE_OFFSET = 0.5
 
 #: the fields a ghost needs for every pass of a step
-GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta", "wall_normal", "wall_depth"]
+GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta", "wall_normal", "wall_depth", "wall_slip"]
+#: the most repeated pressure solves per step that release walls under suction
+DETACH_PASSES = 3
 #: the cap on d_wall / d_fluid in the no-slip extrapolation (Morris et al. 1997)
 NO_SLIP_BETA_MAX = 1.5
 #: the Picard passes stop once the predicted velocity moves by less than this share
@@ -88,6 +91,7 @@ class Physics:
     picard_iterations: int = 1  # viscosity <-> viscous solve passes per step
     laplacian_factor: float = 1.0  # lattice normalisation of the viscous Laplacian
     fibre_length: float = 0.0  # fibre length L0, m
+    body_force_dt: float = 0.05  # C of dt <= C sqrt(h/|g|)
 
 
 @dataclass
@@ -137,16 +141,12 @@ def lattice_kernel_sum(h_over_dx: float) -> float:
     return float(sum(w_wendland(ri, h_over_dx) for ri in _lattice(h_over_dx)))
 
 
-#: dt <= BODY_FORCE_DT sqrt(h/|g|). Monaghan's 0.25 for weakly compressible SPH lets a
-#: resting column compress by 5% in 1 s here (hydrostatic, h = 1.3 cm); 0.05 with
-#: density_relaxation 0.01 keeps the volume drift near 3e-5 over 0.6 s
-#: (measured with `parsph run hydrostatic --set end_time_s=0.6`).
-BODY_FORCE_DT = 0.05
-
-
 def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float) -> float:
-    r"""dt = min(CFL h / |u|_max, BODY_FORCE_DT sqrt(h/|g|), dt_max, time remaining),
-    reduced over all ranks."""
+    r"""dt = min(CFL h / |u|_max, C sqrt(h/|g|), dt_max, time remaining), reduced over all
+    ranks. C is ``solver.body_force_dt``: Monaghan's 0.25 for weakly compressible SPH lets
+    a resting column compress by 5% in 1 s here (hydrostatic, h = 1.3 cm); the default
+    0.05 with density_relaxation 0.01 keeps the volume drift near 3e-5 over 0.6 s
+    (measured with `parsph run hydrostatic --set end_time_s=0.6`)."""
     speed = np.sqrt((ps["v"] ** 2).sum(axis=1)) if len(ps) else np.zeros(0)
     vmax = dist.max(speed, empty=0.0)
     dt = ph.dt_max
@@ -154,12 +154,63 @@ def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float)
         dt = min(dt, ph.cfl * ph.h / vmax)
     g = float(np.linalg.norm(ph.gravity))
     if g > 0:
-        dt = min(dt, BODY_FORCE_DT * np.sqrt(ph.h / g))
+        dt = min(dt, ph.body_force_dt * np.sqrt(ph.h / g))
     return min(dt, remaining)
 
 
+#: a dense grid of more cells than this is not worth building to find the idle walls
+ACTIVE_GRID_MAX = 4_000_000
+
+
+def active_particles(ps: ParticleSet, dist: Distributor, reach: float) -> np.ndarray:
+    """Which owned particles take part in a step: every non-wall particle, and the wall
+    particles within about ``reach`` of a non-wall particle on any rank. A wall far from
+    the mix (most of a slump test's base plate, early on) has no effect on it and would
+    only cost time. The test is on a grid of cells of size ``reach`` over the box: a wall
+    is active when its cell or one of the 26 around it holds a non-wall particle (so
+    every wall within ``reach`` is, and some up to 2 ``reach`` away)."""
+    wall = ps["kind"] == WALL
+    box = dist.box
+    lo, hi = np.asarray(box.lo, float), np.asarray(box.hi, float)
+    shape = np.maximum(np.ceil((hi - lo) / reach).astype(np.int64), 1)
+    if np.prod(shape) > ACTIVE_GRID_MAX or dist.count(int(wall.sum())) == 0:
+        return np.ones(len(ps), bool)
+    def cell_of(x):
+        return np.clip(np.floor((x - lo) / reach).astype(np.int64), 0, shape - 1)
+    occupied = np.zeros(shape)
+    c = cell_of(ps["x"][~wall])
+    occupied[c[:, 0], c[:, 1], c[:, 2]] = 1.0
+    occupied = dist.sum(occupied.ravel()).reshape(shape) > 0
+    near = np.pad(occupied, 1)
+    grown = np.zeros_like(occupied)
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                grown |= near[i:i + shape[0], j:j + shape[1], k:k + shape[2]]
+    c = cell_of(ps["x"][wall])
+    active = np.ones(len(ps), bool)
+    active[wall] = grown[c[:, 0], c[:, 1], c[:, 2]]
+    return active
+
+
 def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[ParticleSet, StepReport]:
-    """Advance the owned particles ``ps`` by ``dt``; returns the new owned set."""
+    """Advance the owned particles ``ps`` by ``dt``; returns the new owned set. Walls far
+    from the mix (:func:`active_particles`) sit the step out and only move with their
+    prescribed velocity."""
+    active = active_particles(ps, dist, 2.0 * ph.h)
+    idle = None
+    if not dist.count(int(active.sum())) == dist.count(len(ps)):
+        idle = ps.take(np.flatnonzero(~active))
+        idle["x"] = idle["x"] + dt * idle["v"]
+        ps = ps.take(np.flatnonzero(active))
+    ps, report = _step_active(ps, dist, ph, dt)
+    if idle is not None:
+        ps = ParticleSet.concatenate([ps, idle])
+    # 7. migration
+    return dist.migrate(ps), report
+
+
+def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[ParticleSet, StepReport]:
     n = len(ps)
     h, support = ph.h, 2.0 * ph.h
 
@@ -190,17 +241,19 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[Pa
     normal_a = np.concatenate([ps["wall_normal"], gh["wall_normal"]])
     depth_a = np.concatenate([ps["wall_depth"], gh["wall_depth"]])
     v_a = np.concatenate([ps["v"], gh["v"]])
+    # slip walls do not shear the fluid: beta = -1 makes them move with it
+    slip_a = ph.slip_walls | (np.concatenate([ps["wall_slip"], gh["wall_slip"]]) != 0)
+    beta_a = np.where(slip_a, -1.0, NO_SLIP_BETA_MAX)
     u_a, v_star, vis_iters = v_a, ps["v"], 0
     for sweep in range(ph.picard_iterations):
-        # slip walls do not shear the fluid: beta = -1 makes them move with it
         grad = op.velocity_gradient(off, idx, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
-                                    depth_a, ph.dx, -1.0 if ph.slip_walls else NO_SLIP_BETA_MAX)
+                                    depth_a, ph.dx, beta_a)
         gdot = op.shear_rate(grad)
         eta = apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap)
         eta_a = np.concatenate([eta, dist.refresh(eta)])
         previous = v_star
         v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a,
-                                         normal_a, depth_a, previous)
+                                         normal_a, depth_a, beta_a, previous)
         vis_iters += vis.iterations
         if sweep + 1 < ph.picard_iterations:
             change = dist.max(np.abs(v_star - previous), empty=0.0)
@@ -247,20 +300,16 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[Pa
                         dist.count(int(free.sum())),
                         dist.max(np.sqrt((v_new ** 2).sum(axis=1)), empty=0.0),
                         dist.max(np.array([stretch]), empty=0.0))
-    # 7. migration
-    return dist.migrate(ps), report
+    return ps, report
 
 
-def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a, normal_a, depth_a, x0):
+def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a, normal_a, depth_a,
+                       beta_a, x0):
     n = len(ps)
     c = ph.laplacian_factor * op.laplacian_weights(off, idx, xa, vol_a, eta_a, ph.h, True)
     unknown_a = kind_a != WALL
-    if ph.slip_walls:
-        row = np.repeat(np.arange(n), np.diff(off))
-        c = np.where(unknown_a[row] & unknown_a[idx], c, 0.0)
-    else:
-        c = op.no_slip_weights(off, idx, xa, ~unknown_a, normal_a, depth_a, c, eta_a, ph.dx,
-                               NO_SLIP_BETA_MAX)
+    # no-slip walls by Morris's extrapolation; a slip wall (beta = -1) drops out
+    c = op.no_slip_weights(off, idx, xa, ~unknown_a, normal_a, depth_a, c, eta_a, ph.dx, beta_a)
     unknown = unknown_a[:n]
     mass = ps["m"]
     diag = op.assemble_diagonal(off, c, dt, mass, unknown)
@@ -303,30 +352,51 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
     if SURFACE_OFFSET > 0:
         w_surf = op.surface_weights(off, idx, xa, c, free, outward, SURFACE_OFFSET * ph.dx)
     robin = free & (w_surf > 0) & (gc_norm * ph.h > 0.5 * FREE_SURFACE_GRADIENT)
-    unknown = (~free | robin) & ~lonely
-    unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])
-    diag = op.assemble_diagonal(off, c, 1.0, np.where(unknown, np.where(robin, w_surf, 0.0), 1.0), unknown)
-    # a surface row carries the boundary condition only: its divergence, over a truncated
-    # support, is mostly the truncation (as with p = 0 imposed on the particle)
-    rhs = np.where(unknown & ~wall & ~robin, -ps["vol"] * div / dt, 0.0)
-    rhs += np.where(unknown & wall, op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt), 0.0)
     closed = dist.count(int(free.sum())) == 0
-    if closed:
-        # no Dirichlet row anywhere: the Laplacian's null space is the constant, so make
-        # the right-hand side orthogonal to it (Neumann problem)
-        rhs = np.where(unknown, rhs - dist.sum(rhs[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
+    source = op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt)
     out = np.empty((n, 1))
 
-    def matvec(p_all):
-        op.masked_matvec(off, idx, c, 1.0, diag, unknown_a, p_all.reshape(-1, 1), out)
-        return out[:, 0].copy()
+    def solve(unknown, x0):
+        unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])
+        diag = op.assemble_diagonal(off, c, 1.0, np.where(unknown, np.where(robin, w_surf, 0.0), 1.0), unknown)
+        # a surface row carries the boundary condition only: its divergence, over a
+        # truncated support, is mostly the truncation (as with p = 0 on the particle)
+        rhs = np.where(unknown & ~wall & ~robin, -ps["vol"] * div / dt, 0.0)
+        rhs += np.where(unknown & wall, source, 0.0)
+        if closed:
+            # no Dirichlet row anywhere: the Laplacian's null space is the constant, so
+            # make the right-hand side orthogonal to it (Neumann problem)
+            rhs = np.where(unknown, rhs - dist.sum(rhs[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
 
-    x0 = np.where(unknown, ps["p"], 0.0)
-    res = dist.cg(matvec, rhs, precond=1.0 / diag, x0=x0, rtol=ph.pressure_rtol, maxiter=ph.cg_maxiter)
-    if not res.converged:
-        raise CGFailure(f"pressure CG did not converge in {res.iterations} iterations "
-                        f"(relative residual {res.residual:.2e})")
-    p = res.x
-    if closed:
-        p = np.where(unknown, p - dist.sum(p[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
-    return p, res
+        def matvec(p_all):
+            op.masked_matvec(off, idx, c, 1.0, diag, unknown_a, p_all.reshape(-1, 1), out)
+            return out[:, 0].copy()
+
+        res = dist.cg(matvec, rhs, precond=1.0 / diag, x0=np.where(unknown, x0, 0.0),
+                      rtol=ph.pressure_rtol, maxiter=ph.cg_maxiter)
+        if not res.converged:
+            raise CGFailure(f"pressure CG did not converge in {res.iterations} iterations "
+                            f"(relative residual {res.residual:.2e})")
+        p = res.x
+        if closed:
+            p = np.where(unknown, p - dist.sum(p[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
+        return p, res
+
+    # A moving wall pushes but cannot pull: where the solve gives it suction, the mix
+    # may leave it, so that wall gets p = 0 and the solve is repeated (a few passes of
+    # this complementarity condition). Without it the lifted slump cone carries a skin
+    # of the mix up with it. Fixed walls keep their rows: released, a base plate lets
+    # the particles of a thin resting layer sink through it. A closed box (no free
+    # surface) keeps its Neumann problem.
+    unknown = (~free | robin) & ~lonely
+    p, res = solve(unknown, ps["p"])
+    iterations = res.iterations
+    moving = wall & np.any(ps["v"] != 0.0, axis=1)
+    for _ in range(0 if closed else DETACH_PASSES):
+        pulling = unknown & moving & (p < 0.0)
+        if dist.count(int(pulling.sum())) == 0:
+            break
+        unknown = unknown & ~pulling
+        p, res = solve(unknown, p)
+        iterations += res.iterations
+    return p, dataclasses.replace(res, iterations=iterations)

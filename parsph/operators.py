@@ -125,7 +125,9 @@ def velocity_gradient(offsets, indices, x, v, vol, corr, h, is_wall, normal, dep
 
     For a fluid particle, a wall neighbour counts with the no-slip velocity it takes in
     the viscous operator, :math:`u_w - \beta (u_i - u_w)` (:func:`no_slip_weights`), so
-    the shear rate at a no-slip wall is that of the flow, not of the wall particles."""
+    the shear rate at a no-slip wall is that of the flow, not of the wall particles.
+    ``beta_max`` holds the cap of each wall particle; -1 makes a wall free-slip (it
+    moves with the fluid, so it neither shears it nor enters its gradient)."""
     n = len(offsets) - 1
     out = np.zeros((n, 3, 3))
     for i in range(n):
@@ -138,7 +140,7 @@ def velocity_gradient(offsets, indices, x, v, vol, corr, h, is_wall, normal, dep
             g2 = corr[i, 2, 0] * d0 + corr[i, 2, 1] * d1 + corr[i, 2, 2] * d2
             scale = 1.0
             if is_wall[j] and not is_wall[i]:
-                scale = 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max)
+                scale = 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
             for a in range(3):
                 dv = (v[j, a] - v[i, a]) * f * scale
                 out[i, a, 0] += dv * g0
@@ -198,7 +200,8 @@ def no_slip_weights(offsets, indices, x, is_wall, normal, depth, weights, eta, d
     d_i the distance of i from the surface, so :math:`c_{ij}` becomes
     :math:`(1 + \beta) c_{ij}`; and the pair's viscosity is the fluid's own,
     :math:`2\eta_i` for :math:`\eta_i + \eta_j` (the wall has no rheology of its own).
-    Other pairs keep their weight."""
+    Other pairs keep their weight. ``beta_max`` is per particle; a free-slip wall has -1,
+    which takes it out of the fluid's viscous operator."""
     out = weights.copy()
     n = len(offsets) - 1
     for i in range(n):
@@ -208,7 +211,7 @@ def no_slip_weights(offsets, indices, x, is_wall, normal, depth, weights, eta, d
             j = indices[k]
             if not is_wall[j]:
                 continue
-            beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max)
+            beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
             out[k] = weights[k] * (1.0 + beta) * 2.0 * eta[i] / (eta[i] + eta[j])
     return out
 

@@ -13,8 +13,9 @@ from decomposition import Distributor, ParticleSet
 from . import __version__
 from . import operators as op
 from .cases import BUILDERS
-from .isph import Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
 from .fibres import fibre_count, length_error, place_fibres
+from .health import check_step, speed_limit
+from .isph import Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
 from .kinds import FIBRE_END, FLUID, WALL
 from .neighbours import build_neighbours
 
@@ -38,6 +39,7 @@ def physics_from_config(cfg) -> Physics:
         lattice_density=lattice_kernel_sum(cfg.h_over_dx),
         laplacian_factor=lattice_laplacian_factor(cfg.h_over_dx),
         fibre_length=cfg.fibres.length_m,
+        body_force_dt=s.body_force_dt,
     )
 
 
@@ -108,13 +110,20 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     p_iters, v_iters, history = [], [], []
     n_fibres = dist.count(int(np.sum(ps["kind"] == FIBRE_END))) // 2
     stretch_max, length_error_max = 0.0, 0.0
+    wall_speed = case.lift_speed(cfg) if hasattr(case, "lift_speed") else 0.0
+    wall_speed = max(wall_speed, dist.max(np.sqrt((ps["v"] ** 2).sum(axis=1)), empty=0.0))
+    limit = speed_limit(cfg, dist.box, wall_speed)
     t0 = time.perf_counter()
     last_print = t0
     while t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0 or steps < cfg.solver.max_steps):
-        dt = time_step(ps, dist, ph, cfg.end_time_s - t)
+        if hasattr(case, "wall_velocity"):
+            case.wall_velocity(ps, t, cfg)
+        left = cfg.end_time_s - t
+        dt = time_step(ps, dist, ph, min(left, case.max_step(t, cfg)) if hasattr(case, "max_step") else left)
         ps, rep = step(ps, dist, ph, dt)
         t += dt
         steps += 1
+        check_step(rep, t, steps, limit)
         if hasattr(case, "history"):
             history.append((t, case.history(ps, dist, cfg)))
         if n_fibres:
@@ -125,6 +134,8 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         v_iters.append(rep.viscous_iterations)
         if steps % 20 == 0:
             ps, _ = dist.rebalance(ps, work(ps))
+        if hasattr(case, "done") and case.done(history, cfg):
+            break
         now = time.perf_counter()
         if not quiet and (now - last_print > 5.0 or steps == 1):
             last_print = now

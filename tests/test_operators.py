@@ -23,7 +23,7 @@ def cube():
 def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
     x, off, idx, r, vol, centre = cube
     corr = op.correction_matrices(off, idx, x, vol, H)
-    NO_WALLS = (np.zeros(len(x), np.bool_), np.zeros((len(x), 3)), np.zeros(len(x)), DX, 1.5)
+    NO_WALLS = (np.zeros(len(x), np.bool_), np.zeros((len(x), 3)), np.zeros(len(x)), DX, np.full(len(x), 1.5))
     p = 3.0 * x[:, 0] - 2.0 * x[:, 1] + 0.5 * x[:, 2]
     g = op.gradient(off, idx, x, p, vol, corr, H)
     # exact wherever the correction is on: inside, on faces and edges; corners (an

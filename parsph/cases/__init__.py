@@ -2,11 +2,13 @@
 computes its metrics against its reference."""
 from __future__ import annotations
 
-from . import dam_break, hydrostatic, poiseuille, shear_fibre
+from . import dam_break, hydrostatic, poiseuille, shear_fibre, slump
 
 BUILDERS = {
     "hydrostatic": hydrostatic,
     "poiseuille-bingham": poiseuille,
     "dam-break": dam_break,
     "shear-fibre": shear_fibre,
+    "slump-mix1": slump,
+    "slump-mix2": slump,
 }

@@ -11,7 +11,8 @@ def particle_fields(fluid: np.ndarray, wall: np.ndarray, dx: float, rho: float,
                     wall_velocity=(0.0, 0.0, 0.0)) -> dict[str, np.ndarray]:
     """The global particle arrays of a case: fluid first, then walls, ids 0..n-1; every
     particle has the volume dx^3 and the mass rho dx^3. A wall particle carries the
-    unit normal of its wall (into the fluid) and its depth below the wall surface."""
+    unit normal of its wall (into the fluid) and its depth below the wall surface, and
+    ``wall_slip`` (1: this wall is free-slip whatever ``walls.slip`` says)."""
     n_f, n_w = len(fluid), len(wall)
     n = n_f + n_w
     v = np.zeros((n, 3))
@@ -34,4 +35,5 @@ def particle_fields(fluid: np.ndarray, wall: np.ndarray, dx: float, rho: float,
         "free_surface": np.zeros(n, np.int8),
         "wall_normal": normal,
         "wall_depth": depth,
+        "wall_slip": np.zeros(n, np.int8),
     }

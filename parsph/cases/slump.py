@@ -1,0 +1,192 @@
+r"""The slump-flow test (EN 12350-8): the Abrams cone (base 200 mm, top 100 mm, height
+300 mm) on a flat base plate, filled with the mix and lifted vertically.
+
+The cone is a shell of wall particles that rises at ``lift_height / lift_time`` from
+t = 0 until it has risen by ``geometry.lift_height_m`` and then stays there; with
+``geometry.lift_time_s = 0`` there is no cone (instant removal: the mix stands as a
+frustum at t = 0). The base plate is a disc of wall particles, three layers below z = 0.
+
+Metrics (EN 12350-8 and REFERENCES.md), from the footprint of the mix on the plate:
+the spread diameter as the mean of two perpendicular diameters (the extents along x and
+y) and as the diameter of the footprint's area; t500 from the start of the lift until
+the mean diameter first reaches 500 mm; the final spread SF once the mean diameter grows
+by less than 1 mm/s (over the last ``REST_WINDOW_S``), the time of that rest.
+"""
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+
+from decomposition import Box
+
+from ..geometry import lattice
+from ..kinds import FIBRE_END, FLUID, WALL
+from .common import particle_fields
+
+WALL_LAYERS = 3
+#: the spread is at rest when its mean diameter grew by less than REST_RATE_M_S over
+#: the last REST_WINDOW_S (EN 12350-8 reads the spread when the flow has stopped)
+REST_RATE_M_S = 1e-3
+REST_WINDOW_S = 0.5
+T500_DIAMETER_M = 0.5
+#: the field that tells the cone's wall particles (1) from the plate's (0)
+MOVING = "moving_wall"
+
+
+def _grid(lo, hi, dx):
+    """Lattice points at (i + 1/2) dx, the same lattice for the mix, the cone and the
+    plate (the bounds are rounded out to whole spacings)."""
+    lo = np.floor(np.asarray(lo, float) / dx) * dx
+    hi = np.ceil(np.asarray(hi, float) / dx) * dx
+    return lattice(lo, hi, dx)
+
+
+def _frustum(g):
+    """(R0, R1, H, slope s): the cone's radius r(z) = R0 - s z."""
+    R0, R1, H = g.cone_base_diameter_m / 2, g.cone_top_diameter_m / 2, g.cone_height_m
+    return R0, R1, H, (R0 - R1) / H
+
+
+def setup(cfg):
+    dx = cfg.spacing_m
+    g = cfg.geometry
+    R0, R1, H, s = _frustum(g)
+    pts = _grid((-R0, -R0, 0), (R0, R0, H), dx)
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    fluid = pts[(r < R0 - s * pts[:, 2]) & (pts[:, 2] < H)]
+    # the plate: a disc three layers thick below z = 0
+    Rp = g.plate_diameter_m / 2
+    plate = _grid((-Rp, -Rp, -WALL_LAYERS * dx), (Rp, Rp, 0), dx)
+    plate = plate[np.hypot(plate[:, 0], plate[:, 1]) < Rp]
+    plate_normal = np.tile([0.0, 0.0, 1.0], (len(plate), 1))
+    plate_depth = -plate[:, 2]
+    walls, normals, depths = [plate], [plate_normal], [plate_depth]
+    n_cone = 0
+    if g.lift_time_s > 0:
+        t = WALL_LAYERS * dx
+        shell = _grid((-R0 - 2 * t, -R0 - 2 * t, 0), (R0 + 2 * t, R0 + 2 * t, H), dx)
+        rs = np.hypot(shell[:, 0], shell[:, 1])
+        # distance outside the conical surface r = R0 - s z, along its normal
+        d = (rs - R0 + s * shell[:, 2]) / np.sqrt(1 + s * s)
+        cone = shell[(d > 0) & (d <= t) & (shell[:, 2] < H)]
+        dc = d[(d > 0) & (d <= t) & (shell[:, 2] < H)]
+        rc = np.hypot(cone[:, 0], cone[:, 1])
+        # inward normal of the surface: -(cos a, sin a, s) / sqrt(1 + s^2)
+        nc = -np.stack([cone[:, 0] / rc, cone[:, 1] / rc, np.full(len(cone), s)], axis=1) / np.sqrt(1 + s * s)
+        walls.append(cone)
+        normals.append(nc)
+        depths.append(dc)
+        n_cone = len(cone)
+    wall = np.concatenate(walls)
+    fields = particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3, np.concatenate(normals),
+                             np.concatenate(depths))
+    moving = np.zeros(len(fields["id"]), np.int8)
+    if n_cone:
+        moving[-n_cone:] = 1
+        fields["wall_slip"][-n_cone:] = int(g.cone_slip)
+    fields[MOVING] = moving
+    m = 4 * dx
+    box = Box((-Rp - m, -Rp - m, -m), (Rp + m, Rp + m, H + g.lift_height_m + m))
+    return box, fields
+
+
+def lift_speed(cfg) -> float:
+    g = cfg.geometry
+    return g.lift_height_m / g.lift_time_s if g.lift_time_s > 0 else 0.0
+
+
+def wall_velocity(ps, t: float, cfg) -> None:
+    """The cone rises at lift_height / lift_time during the lift and then stops (the
+    velocity holds over the coming step, which starts at t)."""
+    moving = ps[MOVING] == 1
+    if not moving.any():
+        return
+    lifting = t < cfg.geometry.lift_time_s * (1 - 1e-12)
+    ps["v"][moving] = (0.0, 0.0, lift_speed(cfg) if lifting else 0.0)
+
+
+def max_step(t: float, cfg) -> float:
+    """The time step may not carry the cone past the end of its lift."""
+    left = cfg.geometry.lift_time_s - t
+    return left if left > 1e-12 else np.inf
+
+
+def spread(ps, dist, cfg) -> tuple[float, float, float]:
+    """(mean of the two perpendicular diameters along x and y, diameter of the
+    footprint's area, its largest extent from the axis x 2), m. A particle counts for
+    the footprint by its cell of the plate (dx x dx); each extent adds one spacing
+    (half on each side) to the particle centres."""
+    dx = cfg.spacing_m
+    mix = ps["kind"] != WALL
+    x = ps["x"][mix]
+    ext = []
+    for a in (0, 1):
+        ext.append(dist.max(x[:, a], empty=-np.inf) - dist.min(x[:, a], empty=np.inf) + dx)
+    # the footprint: cells of the plate under the mix, counted once over all ranks
+    Rp = cfg.geometry.plate_diameter_m / 2
+    n = int(np.ceil(2 * Rp / dx)) + 2
+    ij = np.clip(np.floor((x[:, :2] + Rp) / dx).astype(np.int64) + 1, 0, n - 1)
+    cells = np.zeros(n * n)
+    cells[ij[:, 0] * n + ij[:, 1]] = 1.0
+    area = float((dist.sum(cells) > 0).sum()) * dx * dx
+    rmax = dist.max(np.hypot(x[:, 0], x[:, 1]), empty=0.0) + 0.5 * dx
+    return 0.5 * (ext[0] + ext[1]), 2.0 * np.sqrt(area / np.pi), 2.0 * rmax
+
+
+def history(ps, dist, cfg):
+    return spread(ps, dist, cfg)
+
+
+def _series(history):
+    t = np.array([h[0] for h in history])
+    d = np.array([h[1][0] for h in history])
+    return t, d
+
+
+def at_rest(history, cfg) -> float | None:
+    """The time at which the spread came to rest (module docstring), or None."""
+    if not history:
+        return None
+    t_end, d_end = history[-1][0], history[-1][1][0]
+    if t_end < cfg.geometry.lift_time_s + REST_WINDOW_S:
+        return None
+    # called every step: look up the start of the window, not the whole series
+    k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
+    t0, d0 = history[k][0], history[k][1][0]
+    rate = (d_end - d0) / max(t_end - t0, 1e-12)
+    return float(t_end) if rate < REST_RATE_M_S else None
+
+
+def done(history, cfg) -> bool:
+    """The run may stop: the spread is at rest."""
+    return at_rest(history, cfg) is not None
+
+
+def metrics(ps, dist, cfg, history) -> dict:
+    mean_d, area_d, max_d = spread(ps, dist, cfg)
+    out = {"final_spread_m": mean_d, "final_spread_area_diameter_m": area_d,
+           "final_spread_max_diameter_m": max_d}
+    if history:
+        t, d = _series(history)
+        reached = np.flatnonzero(d >= T500_DIAMETER_M)
+        if len(reached):
+            k = reached[0]
+            # interpolate between the steps either side of 500 mm
+            if k > 0:
+                f = (T500_DIAMETER_M - d[k - 1]) / (d[k] - d[k - 1])
+                out["t500_s"] = float(t[k - 1] + f * (t[k] - t[k - 1]))
+            else:
+                out["t500_s"] = float(t[k])
+        rest = at_rest(history, cfg)
+        out["time_to_rest_s"] = rest if rest is not None else float("nan")
+        out["at_rest"] = rest is not None
+        keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), 400)).astype(int))
+        out["spread_history"] = [[float(t[i]), float(d[i])] for i in keep]
+        out["spread_area_diameter_history"] = [[float(t[i]), float(history[i][1][1])] for i in keep]
+    mix = ps["kind"] != WALL
+    zmax = dist.max(ps["x"][mix, 2], empty=0.0) + 0.5 * cfg.spacing_m
+    out["final_height_m"] = zmax
+    out["height_over_radius"] = zmax / (0.5 * mean_d)
+    out["lift_time_s"] = cfg.geometry.lift_time_s
+    return out
