@@ -5,6 +5,9 @@
     parsph cases                                  the built-in cases, one a line
     parsph config CASE [--set key=value ...]      the resolved configuration as TOML
     parsph run CASE [--set key=value ...] [--spacing M] [--end-time S] [--out DIR] [--quiet]
+    parsph run --restart DIR [--set key=value ...] [--end-time S]   continue a run
+    parsph export-vtk DIR                         VTK files and a .pvd series of the snapshots
+    parsph render DIR                             PNG pictures, an animation and plots
 
 CASE is a built-in case name or a TOML file (see :mod:`parsph.config`). The same command
 works alone (one rank), under ``mpiexec -n N python -m mpi4py -m parsph.cli ...`` and as
@@ -57,8 +60,9 @@ def _error(comm, message: str) -> int:
     return EXIT_USAGE
 
 
-def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("case", metavar="CASE", help="a built-in case name (parsph cases) or a TOML file")
+def _add_config_args(p: argparse.ArgumentParser, case_optional: bool = False) -> None:
+    p.add_argument("case", metavar="CASE", nargs="?" if case_optional else None,
+                   help="a built-in case name (parsph cases) or a TOML file")
     p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="extend", nargs="+",
                    default=[], help="override a configuration key, e.g. fluid.yield_stress_pa=16 "
                                     "(repeatable)")
@@ -84,9 +88,31 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a case",
                        description="Run a case, alone or under mpiexec -n N.")
-    _add_config_args(r)
+    _add_config_args(r, case_optional=True)
     r.add_argument("--out", metavar="DIR", help="run directory (default runs/<case>-<YYYYmmdd-HHMMSS>)")
+    r.add_argument("--restart", metavar="DIR",
+                   help="continue the run in DIR from its checkpoint, on any number of ranks "
+                        "(CASE may be left out; --set and --end-time change the stored "
+                        "configuration, except the keys that built the particles)")
     r.add_argument("--quiet", action="store_true", help="log warnings only (output.quiet = true)")
+
+    e = sub.add_parser("export-vtk", help="write VTK files of the snapshots and a .pvd series",
+                       description="Write one VTK file (.vtu, particles as vertices, fibres as "
+                                   "lines) per snapshot of a run into DIR/vtk, and DIR/vtk/"
+                                   "snapshots.pvd, a time series ParaView and pyvista open.")
+    e.add_argument("dir", metavar="DIR", help="a run directory")
+
+    d = sub.add_parser("render", help="draw pictures of a run off-screen",
+                       description="Draw PNG pictures of a run's last snapshot (top and side "
+                                   "views, the fibres coloured by their angle to the flow), an "
+                                   "animation of the snapshots (GIF) and plots of the case's "
+                                   "metrics against their references, into DIR/pictures.")
+    d.add_argument("dir", metavar="DIR", help="a run directory")
+    d.add_argument("--flow-direction", metavar="X,Y,Z|radial", default=None,
+                   help="the flow direction the fibre angles are measured from (default: the "
+                        "case's, x for the built-in cases; 'radial' from the centre of the "
+                        "fluid in the x-y plane)")
+    d.add_argument("--no-animation", action="store_true", help="skip the animation")
     return p
 
 
@@ -127,6 +153,11 @@ def _default_out_dir(case: str, comm) -> Path:
 
 
 def _cmd_run(args, comm) -> int:
+    if args.restart:
+        return _cmd_restart(args, comm)
+    if args.case is None:
+        return _error(comm, "run: give a CASE (a built-in case name or a TOML file), or "
+                            "--restart DIR to continue a run")
     try:
         cfg = _load(args)
     except ConfigError as e:
@@ -142,7 +173,70 @@ def _cmd_run(args, comm) -> int:
     return 0
 
 
-_COMMANDS = {"cases": _cmd_cases, "config": _cmd_config, "run": _cmd_run}
+def _cmd_restart(args, comm) -> int:
+    from . import checkpoint, simulation
+
+    run_dir = Path(args.restart)
+    if args.out is not None and Path(args.out).resolve() != run_dir.resolve():
+        return _error(comm, f"--out {args.out}: a restart continues in its own directory "
+                            f"({run_dir}); copy the directory first to branch off a run")
+    overrides = list(args.overrides)
+    if args.quiet:
+        overrides.append("output.quiet=true")
+    if args.spacing is not None:
+        overrides.append(f"spacing_m={args.spacing}")
+    try:
+        text = checkpoint.read_config_text(run_dir, comm)
+        end_time = parse_value(args.end_time) if args.end_time is not None else None
+        cfg = checkpoint.restart_config(text, overrides, end_time,
+                                        source=str(run_dir / checkpoint.CHECKPOINT_NAME))
+    except ConfigError as e:
+        return _error(comm, e.message)
+    if args.case is not None and args.case in CASES and args.case != cfg.case:
+        return _error(comm, f"case {args.case!r}: the checkpoint in {run_dir} is of case "
+                            f"{cfg.case!r}")
+    simulation.run(cfg, run_dir, comm, restart=True)
+    return 0
+
+
+def _on_root(comm, work) -> int:
+    """Run ``work()`` (returning an exit status) on rank 0 alone; every rank returns its
+    status. Errors about the input print one line and give status 2."""
+    status = 0
+    if comm.Get_rank() == 0:
+        try:
+            status = work()
+        except (FileNotFoundError, ValueError) as e:
+            print(f"parsph: error: {e}", file=sys.stderr, flush=True)
+            status = EXIT_USAGE
+    return comm.bcast(status, root=0)
+
+
+def _cmd_export_vtk(args, comm) -> int:
+    def work():
+        from .vtk_export import export
+
+        pvd = export(Path(args.dir))
+        print(f"[parsph] wrote {pvd}", flush=True)
+        return 0
+
+    return _on_root(comm, work)
+
+
+def _cmd_render(args, comm) -> int:
+    def work():
+        from .render import parse_flow_direction, render_run
+
+        flow = parse_flow_direction(args.flow_direction)
+        for path in render_run(Path(args.dir), flow=flow, animation=not args.no_animation):
+            print(f"[parsph] wrote {path}", flush=True)
+        return 0
+
+    return _on_root(comm, work)
+
+
+_COMMANDS = {"cases": _cmd_cases, "config": _cmd_config, "run": _cmd_run,
+             "export-vtk": _cmd_export_vtk, "render": _cmd_render}
 
 
 def main(argv: list[str] | None = None) -> int:

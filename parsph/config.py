@@ -26,7 +26,7 @@ Layout of the keys::
     fluid.*     density and regularised Bingham rheology
     solver.*    time step, linear solvers, free surface, shifting
     walls.*     wall boundary condition
-    output.*    snapshot cadence, verbosity
+    output.*    snapshot and checkpoint cadence, verbosity
     parallel.*  slab decomposition
     geometry.*  declared by each case (a key the case does not declare is unknown)
 
@@ -351,6 +351,9 @@ SCHEMA: tuple[Param, ...] = (
     Param("fibres.count", int, 0, "", "number of fibres; overrides the volume fraction when > 0",
           min=0),
     Param("output.interval_s", float, 0.1, "s", "simulated time between snapshots",
+          min=0.0, min_inclusive=False),
+    Param("output.checkpoint_interval_s", float, 1.0, "s",
+          "simulated time between checkpoints (one is also written at the end)",
           min=0.0, min_inclusive=False),
     Param("output.quiet", bool, False, "", "log warnings only"),
     Param("parallel.axis", int, 0, "", "axis of the slab decomposition", choices=(0, 1, 2)),

@@ -1,4 +1,5 @@
-"""Running a case: build, step to the end time, write the summary and the final state."""
+"""Running a case: build (or restart), step to the end time with snapshots and
+checkpoints, write the summary and the final state."""
 from __future__ import annotations
 
 import json
@@ -10,12 +11,16 @@ from mpi4py import MPI
 
 from decomposition import Distributor, ParticleSet
 
-from . import __version__
+from . import checkpoint
 from . import operators as op
 from .cases import BUILDERS
 from .isph import Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
 from .kinds import FLUID, WALL
+from .checkpoint import Checkpointer, RunState, run_stream
+from .h5io import code_version
 from .neighbours import build_neighbours
+from .progress import LOG_NAME, Progress
+from .snapshots import SNAPSHOT_FIELDS, SnapshotSeries, local_fibres, write_state
 
 
 def physics_from_config(cfg) -> Physics:
@@ -78,91 +83,137 @@ def mean_interior_density(ps: ParticleSet, dist: Distributor, ph: Physics) -> fl
     return dist.sum((rho[sel] / ps["rho"][sel]).sum()) / max(dist.count(int(sel.sum())), 1)
 
 
-def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
-    """Run ``cfg`` to its end time; write ``out/summary.json`` and ``out/final_state.h5``.
-    Returns the summary (on every rank)."""
+def fresh_state(cfg, comm: MPI.Comm, ph: Physics) -> RunState:
+    """The state of a new run at t = 0: the case's particles, distributed."""
+    _, dist, ps, n_total = initial_particles(cfg, comm)
+    return RunState(ps=ps, dist=dist, n_total=n_total, rng=run_stream(cfg.seed),
+                    rho0=mean_interior_density(ps, dist, ph))
+
+
+def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) -> dict:
+    """Run ``cfg`` to its end time in the run directory ``out``: snapshots with their
+    XDMF series every ``output.interval_s``, checkpoints every
+    ``output.checkpoint_interval_s`` and at the end, ``run.log``, ``summary.json`` and
+    ``final_state.h5``. With ``restart``, continue from ``out/checkpoint.h5`` (on any
+    rank count). Returns the summary (on every rank)."""
     out = Path(out)
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     comm.Barrier()
-    quiet = cfg.output.quiet or comm.rank != 0
-    case, dist, ps, n_total = initial_particles(cfg, comm)
+    case = BUILDERS[cfg.case]
     ph = physics_from_config(cfg)
-    rho0 = mean_interior_density(ps, dist, ph)
-    t, steps = 0.0, 0
-    p_iters, v_iters, history = [], [], []
-    t0 = time.perf_counter()
-    last_print = t0
-    while t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0 or steps < cfg.solver.max_steps):
-        dt = time_step(ps, dist, ph, cfg.end_time_s - t)
-        ps, rep = step(ps, dist, ph, dt)
-        t += dt
-        steps += 1
+    version = code_version(comm)
+    progress = Progress(out, comm, quiet=cfg.output.quiet, end_time=cfg.end_time_s)
+    if restart:
+        state = checkpoint.load(out, cfg, comm, work)
+        sched = state.schedule
+        series = SnapshotSeries(out, cfg.output.interval_s, comm, index=sched["snapshot_index"],
+                                next_k=sched["snapshot_next_k"], last_step=state.steps)
+        checkpoints = Checkpointer(out, cfg.output.checkpoint_interval_s, comm,
+                                   next_k=sched["checkpoint_next_k"])
+        series.resume()
+        progress.start(f"[parsph] restart {cfg.case} from {out / checkpoint.CHECKPOINT_NAME} at "
+                       f"step {state.steps}, t = {state.t:.6g} s: {state.n_total} particles on "
+                       f"{comm.size} rank(s), to t = {cfg.end_time_s:g} s", state.t)
+    else:
+        state = fresh_state(cfg, comm, ph)
+        series = SnapshotSeries(out, cfg.output.interval_s, comm)
+        checkpoints = Checkpointer(out, cfg.output.checkpoint_interval_s, comm)
+        series.resume()
+        if comm.rank == 0:
+            (out / "config.toml").write_text(cfg.to_toml())
+            (out / LOG_NAME).unlink(missing_ok=True)
+        progress.start(f"[parsph] start {cfg.case} ({version}): {state.n_total} particles on "
+                       f"{comm.size} rank(s), to t = {cfg.end_time_s:g} s, in {out}", state.t)
+    snapshot_s = []
+
+    def snapshot() -> None:
+        path, size, secs = series.write(state.ps, state.n_total, cfg, state.t, state.steps, version)
+        snapshot_s.append((size, secs))
+        progress.say(f"[parsph] snapshot {series.index - 1} at t = {state.t:.6g} s, step "
+                     f"{state.steps}: {path.name}, {size / 1e6:.2f} MB in {secs:.3f} s", terminal=False)
+
+    t_wall0, wall_before = time.perf_counter(), state.wall_s
+
+    def save() -> None:
+        state.wall_s = wall_before + comm.allreduce(time.perf_counter() - t_wall0, op=MPI.MAX)
+        state.schedule.update(snapshot_index=series.index, snapshot_next_k=series.next_k)
+        size, secs = checkpoints.write(state, cfg, version)
+        progress.say(f"[parsph] checkpoint at t = {state.t:.6g} s, step {state.steps}: "
+                     f"{size / 1e6:.2f} MB in {secs:.3f} s", terminal=False)
+
+    if not restart:
+        snapshot()
+    while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
+                                                       or state.steps < cfg.solver.max_steps):
+        dt = time_step(state.ps, state.dist, ph, cfg.end_time_s - state.t)
+        state.ps, rep = step(state.ps, state.dist, ph, dt)
+        state.t += dt
+        state.steps += 1
         if hasattr(case, "history"):
-            history.append((t, case.history(ps, dist, cfg)))
-        p_iters.append(rep.pressure_iterations)
-        v_iters.append(rep.viscous_iterations)
-        if steps % 20 == 0:
-            ps, _ = dist.rebalance(ps, work(ps))
-        now = time.perf_counter()
-        if not quiet and (now - last_print > 5.0 or steps == 1):
-            last_print = now
-            done = t / cfg.end_time_s
-            eta_s = (now - t0) * (1 - done) / max(done, 1e-12)
-            print(f"[parsph] t = {t:.4f} s ({100 * done:.1f}%), step {steps}, dt = {dt:.2e} s, "
-                  f"CG p/v = {rep.pressure_iterations}/{rep.viscous_iterations}, "
-                  f"|u|max = {rep.max_speed:.3g} m/s, wall {now - t0:.1f} s, ~{eta_s:.0f} s left",
-                  flush=True)
-    wall = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
-    drift = rho0 / mean_interior_density(ps, dist, ph) - 1.0
+            state.history.append((state.t, case.history(state.ps, state.dist, cfg)))
+        state.p_iters.append(rep.pressure_iterations)
+        state.v_iters.append(rep.viscous_iterations)
+        if state.steps % 20 == 0:
+            state.ps, _ = state.dist.rebalance(state.ps, work(state.ps))
+        progress.step(state.t, state.steps, dt, rep.pressure_iterations, rep.viscous_iterations,
+                      rep.max_speed, force=state.steps == 1)
+        if series.due(state.t):
+            snapshot()
+        if checkpoints.due(state.t):
+            save()
+    if series.last_step != state.steps:
+        snapshot()
+    if checkpoints.last_step != state.steps:
+        save()
+    ps, dist, n_total = state.ps, state.dist, state.n_total
+    wall = state.wall_s
+    drift = state.rho0 / mean_interior_density(ps, dist, ph) - 1.0
     n_fluid = dist.count(int((ps["kind"] != WALL).sum()))
+    p_iters, v_iters = state.p_iters, state.v_iters
     summary = {
         "case": cfg.case,
-        "parsph_version": __version__,
+        "parsph_version": version,
         "particles": n_total,
         "fluid_particles": n_fluid,
-        "fibres": 0,
+        "fibres": dist.count(len(local_fibres(ps)[0])),
         "ranks": comm.size,
-        "steps": steps,
-        "simulated_time_s": t,
+        "steps": state.steps,
+        "simulated_time_s": state.t,
         "wall_time_s": wall,
-        "particle_steps_per_s": n_total * steps / wall if wall > 0 else 0.0,
+        "particle_steps_per_s": n_total * state.steps / wall if wall > 0 else 0.0,
         "pressure_cg_iterations_mean": float(np.mean(p_iters)) if p_iters else 0.0,
         "pressure_cg_iterations_max": int(np.max(p_iters)) if p_iters else 0,
         "viscous_cg_iterations_mean": float(np.mean(v_iters)) if v_iters else 0.0,
         "viscous_cg_iterations_max": int(np.max(v_iters)) if v_iters else 0,
         "volume_drift": drift,
+        "restarts": state.restarts,
+        "snapshots": series.index,
         "spacing_m": cfg.spacing_m,
     }
-    summary.update(case.metrics(ps, dist, cfg, history))
+    if snapshot_s:
+        summary["snapshot_bytes_per_particle"] = snapshot_s[-1][0] / n_total
+        summary["snapshot_write_s_mean"] = float(np.mean([s for _, s in snapshot_s]))
+    summary.update(case.metrics(ps, dist, cfg, state.history))
     summary["config"] = cfg.to_dict()
     if comm.rank == 0:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        if not cfg.output.quiet:
-            print(result_lines(summary, out), flush=True)
-    write_final_state(out / "final_state.h5", ps, n_total, comm)
+    progress.say(result_lines(summary, out))
+    write_final_state(out / "final_state.h5", ps, n_total, cfg, comm, state.t, state.steps, version)
     return summary
 
 
-FINAL_FIELDS = {"x": "m", "v": "m/s", "p": "Pa", "eta": "Pa s", "gdot": "1/s", "kind": "",
-                "free_surface": "", "m": "kg", "rho": "kg/m3"}
+#: the datasets of final_state.h5: those of a snapshot, and the mass and density
+FINAL_FIELDS = {**SNAPSHOT_FIELDS, "m": "kg", "rho": "kg/m3"}
 
 
-def write_final_state(path: Path, ps: ParticleSet, n_total: int, comm: MPI.Comm) -> None:
+def write_final_state(path: Path, ps: ParticleSet, n_total: int, cfg, comm: MPI.Comm,
+                      t: float, steps: int, version: str | None = None) -> None:
     """The owned particles of every rank, written collectively by global id (row k holds
-    the particle with id k), so the file does not depend on the rank count."""
-    import h5py
-
-    order = np.argsort(ps.ids)
-    ids = ps.ids[order]
-    with h5py.File(path, "w", driver="mpio", comm=comm) as f:
-        for name, unit in FINAL_FIELDS.items():
-            a = ps[name][order]
-            d = f.create_dataset(name, shape=(n_total,) + a.shape[1:], dtype=a.dtype)
-            d.attrs["unit"] = unit
-            with d.collective:
-                d[ids] = a
-        f.attrs["parsph_version"] = __version__
+    the particle with id k), so the file does not depend on the rank count; the layout
+    of a snapshot (:mod:`parsph.snapshots`: with ``group``, the ``fibres`` group and the
+    ``spacing_m`` attribute) plus the mass ``m`` and density ``rho``."""
+    write_state(path, ps, n_total, cfg, comm, t, steps, fields=FINAL_FIELDS, version=version)
 
 
 def result_lines(summary: dict, out: Path) -> str:

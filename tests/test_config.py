@@ -89,7 +89,8 @@ SCHEMA_DEFAULTS = {
     "solver.cfl": 0.2, "solver.dt_max_s": 1e-2, "solver.pressure_rtol": 1e-8,
     "solver.viscous_rtol": 1e-8, "solver.cg_maxiter": 5000, "solver.free_surface_threshold": 2.2,
     "solver.shifting": 2.0, "solver.density_relaxation": 0.01, "solver.picard_iterations": 1, "solver.max_steps": 0, "walls.slip": False,
-    "output.interval_s": 0.1, "output.quiet": False, "parallel.axis": 0,
+    "output.interval_s": 0.1, "output.checkpoint_interval_s": 1.0, "output.quiet": False,
+    "parallel.axis": 0,
     "parallel.rebalance_threshold": 1.1,
 }
 

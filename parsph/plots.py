@@ -1,0 +1,96 @@
+"""Plots of a run's metrics against their references (matplotlib, no display needed).
+
+Each function draws one figure from ``summary.json`` (and ``final_state.h5`` where the
+profile lives there) and returns the path it wrote, or None when the run does not have
+the quantity:
+
+- the dam-break surge front Z/a against T = t sqrt(2 g / a), with Martin & Moyce (1952);
+- the Bingham Poiseuille velocity profile against the analytic one;
+- the hydrostatic pressure against rho g (H - z).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from .kinds import FLUID
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def front_plot(summary: dict, path: Path) -> Path | None:
+    """Z/a against T, simulated and measured (``front_history_T_Z_over_a``)."""
+    if "front_history_T_Z_over_a" not in summary:
+        return None
+    from .cases.dam_break import reference
+
+    T, Z = np.asarray(summary["front_history_T_Z_over_a"], dtype=float).T
+    ref = reference()
+    fig = Figure(figsize=(6, 4.2))
+    ax = fig.add_subplot()
+    ax.plot(T, Z, "-", color="C0", label=f"parsph, dx = {summary['spacing_m'] * 1e3:g} mm")
+    ax.plot(ref[:, 0], ref[:, 1], "o", color="k", mfc="none", label="Martin & Moyce (1952), $n^2 = 2$")
+    ax.set_xlabel(r"$T = t\,\sqrt{2g/a}$")
+    ax.set_ylabel("surge front $Z/a$")
+    err = summary.get("front_error_max")
+    if err is not None and np.isfinite(err):
+        ax.set_title(f"dam break: largest front error {100 * err:.1f}% (T <= 3)")
+    ax.set_xlim(0, max(T.max(), 1.0) * 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def profile_plot(summary: dict, path: Path) -> Path | None:
+    """u(y) of the plane Bingham Poiseuille flow, simulated (mean per lattice row) and
+    analytic."""
+    if "profile_y_m" not in summary or summary.get("case") != "poiseuille-bingham":
+        return None
+    from .cases.poiseuille import analytic
+
+    c = summary["config"]
+    G, H = c["geometry"]["body_force_m_s2"], c["geometry"]["half_width_m"]
+    rho, eta, tau0 = (c["fluid"][k] for k in ("density_kg_m3", "viscosity_pa_s", "yield_stress_pa"))
+    y = np.asarray(summary["profile_y_m"])
+    u = np.asarray(summary["profile_u_m_s"])
+    yy = np.linspace(-H, H, 401)
+    fig = Figure(figsize=(6, 4.2))
+    ax = fig.add_subplot()
+    ax.plot(analytic(yy, G, rho, eta, tau0, H), yy * 1e3, "-", color="k", label="analytic (Bingham)")
+    ax.plot(u, y * 1e3, "o", color="C0", ms=4, label="parsph (mean per row)")
+    ax.set_xlabel("u (m/s)")
+    ax.set_ylabel("y (mm)")
+    err = summary.get("velocity_l2_error")
+    ax.set_title(f"Poiseuille, tau0 = {tau0:g} Pa" + (f": L2 error {100 * err:.1f}%" if err is not None else ""))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def hydrostatic_plot(summary: dict, final_state: dict, path: Path) -> Path | None:
+    """p against z of the fluid particles at the end, with rho g (H - z)."""
+    if summary.get("case") != "hydrostatic" or "p" not in final_state:
+        return None
+    c = summary["config"]
+    rho, g = c["fluid"]["density_kg_m3"], abs(c["gravity_m_s2"][2])
+    H = c["geometry"]["column_height_m"]
+    fluid = final_state["kind"] == FLUID
+    z, p = final_state["x"][fluid, 2], final_state["p"][fluid]
+    zz = np.linspace(0, H, 50)
+    fig = Figure(figsize=(6, 4.2))
+    ax = fig.add_subplot()
+    ax.plot(p, z, ".", ms=2, color="C0", alpha=0.5, label="parsph (fluid particles)")
+    ax.plot(rho * g * (H - zz), zz, "-", color="k", label=r"$\rho g (H - z)$")
+    ax.set_xlabel("p (Pa)")
+    ax.set_ylabel("z (m)")
+    err = summary.get("base_pressure_error")
+    ax.set_title("hydrostatic column" + (f": base pressure error {100 * err:.1f}%" if err is not None else ""))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
