@@ -193,7 +193,7 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
     }
     if snapshot_s:
         summary["snapshot_bytes_per_particle"] = snapshot_s[-1][0] / n_total
-        summary["snapshot_write_s_mean"] = float(np.mean([s for _, s in snapshot_s]))
+        summary["snapshot_write_s_median"] = float(np.median([s for _, s in snapshot_s]))
     summary.update(case.metrics(ps, dist, cfg, state.history))
     summary["config"] = cfg.to_dict()
     if comm.rank == 0:

@@ -1,8 +1,8 @@
 """The XDMF file that makes the snapshots a time series ParaView opens directly.
 
 Written by hand (not with meshio's writer) to avoid three traps found with ParaView
-5.11's default reader for ``.xdmf`` (Xdmf3ReaderS), each guarded by a test in
-``tests/test_paraview.py``:
+5.11's default reader for ``.xdmf`` (Xdmf3ReaderS), each guarded by the tests in
+``tests/test_viewers.py`` (on the XDMF text, and in ParaView itself):
 
 - a ``Polyline`` topology without ``NodesPerElement`` (meshio 5.3.5 leaves it off)
   makes the reader abort the whole ParaView process: the fibre grid always says

@@ -1,0 +1,123 @@
+"""The output pieces that need no ranks: fibres of a set, the XDMF text, restart
+configuration, the progress log, the command line's errors."""
+import sys
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from decomposition import ParticleSet
+from decomposition.blocks import block_bounds, block_owner
+from mpirun import run_command
+from parsph.checkpoint import restart_config
+from parsph.config import ConfigError, load_config
+from parsph.progress import Progress
+from parsph.render import fibre_angles, parse_flow_direction
+from parsph.snapshots import local_fibres
+from parsph.xdmf import Entry, render
+
+
+def test_local_fibres_lower_id_first():
+    x = np.array([[0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 0, 2], [5, 5, 5], [0, 1, 0], [0, 2, 0],
+                  [0, 3, 0]], float)
+    ps = ParticleSet({"id": np.array([9, 4, 7, 8, 1, 2, 3, 5]), "x": x,
+                      "group": np.array([0, 0, 6, 6, -1, 2, 2, 2])})   # group 2 has 3 members
+    ends, direction, group = local_fibres(ps)
+    assert ends.tolist() == [[4, 9], [7, 8]] and group.tolist() == [0, 6]
+    assert np.allclose(direction, [[-1, 0, 0], [0, 0, 1]])
+
+
+def test_local_fibres_empty():
+    ends, direction, group = local_fibres(ParticleSet({"id": np.zeros(0, int), "x": np.zeros((0, 3))}))
+    assert ends.shape == (0, 2) and direction.shape == (0, 3) and group.shape == (0,)
+
+
+def test_blocks_cover_every_key():
+    for n, size in ((10, 3), (2, 4), (0, 2), (997, 3)):
+        bounds = [block_bounds(n, size, r) for r in range(size)]
+        assert bounds[0][0] == 0 and bounds[-1][1] == n
+        assert all(a[1] == b[0] for a, b in zip(bounds, bounds[1:]))
+        keys = np.arange(n)
+        owner = block_owner(keys, n, size)
+        for r, (lo, hi) in enumerate(bounds):
+            assert np.all(owner[lo:hi] == r)
+
+
+def _entry(nf):
+    fields = (("x", np.dtype("f8"), (3,)), ("v", np.dtype("f8"), (3,)), ("p", np.dtype("f8"), ()),
+              ("kind", np.dtype("i1"), ()), ("id", np.dtype("i8"), ()))
+    return Entry("snapshots/snapshot_000000.h5", 0.5, 10, nf, fields)
+
+
+def test_xdmf_without_fibres_has_one_grid():
+    root = ET.fromstring(render([_entry(0)]))
+    (step,) = root.find("Domain/Grid").findall("Grid")
+    assert [g.get("Name") for g in step.findall("Grid")] == ["particles"]
+    assert float(step.find("Time").get("Value")) == 0.5
+
+
+def test_xdmf_types_and_centres():
+    root = ET.fromstring(render([_entry(3), _entry(3)]))
+    steps = root.find("Domain/Grid").findall("Grid")
+    assert len(steps) == 2
+    for grid in steps[0].findall("Grid"):
+        attrs = {a.get("Name"): a for a in grid.findall("Attribute")}
+        assert set(attrs) == {"v", "p", "kind", "id"}          # x is the geometry
+        assert attrs["v"].get("AttributeType") == "Vector"
+        assert all(a.get("Center") == "Node" for a in attrs.values())
+        kind = attrs["kind"].find("DataItem")
+        assert (kind.get("NumberType"), kind.get("Precision")) == ("Char", "1")
+        assert attrs["v"].find("DataItem").get("Dimensions") == "10 3"
+
+
+def test_restart_config_keeps_the_particles_keys():
+    text = load_config("dam-break", ["spacing_m=0.01", "geometry.tank_depth_m=0.1"]).to_toml()
+    cfg = restart_config(text, ["solver.max_steps=12", "spacing_m=0.01"], end_time=0.5)
+    assert cfg.solver.max_steps == 12 and cfg.end_time_s == 0.5 and cfg.spacing_m == 0.01
+    for bad in ("spacing_m=0.005", "geometry.tank_depth_m=0.2", "fibres.length_m=0.02",
+                "fluid.density_kg_m3=2400"):
+        with pytest.raises(ConfigError, match="a restart continues the particles"):
+            restart_config(text, [bad])
+    with pytest.raises(ConfigError, match="solver.cfl"):
+        restart_config(text, ["solver.cfl=7"])
+
+
+def test_progress_log_and_quiet(tmp_path, capsys):
+    from mpi4py import MPI
+
+    p = Progress(tmp_path, MPI.COMM_SELF, quiet=True, end_time=1.0)
+    p.start("[parsph] start x", 0.0)
+    p.step(0.5, 3, 1e-3, 10, 2, 0.1, force=True)
+    p.say("[parsph] end")
+    assert capsys.readouterr().out == ""
+    log = (tmp_path / "run.log").read_text().splitlines()
+    assert len(log) == 3 and "step 3, dt = 1.00e-03 s, CG p/v = 10/2" in log[1] and "s left" in log[1]
+    loud = Progress(tmp_path / "b", MPI.COMM_SELF, quiet=False)
+    (tmp_path / "b").mkdir()
+    loud.say("hello")
+    assert capsys.readouterr().out == "hello\n"
+
+
+def test_fibre_angles():
+    x = np.array([[0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 1, 0], [2, 0, 0], [3, 0, 0], [1, 1, 0]], float)
+    ends = np.array([[0, 1], [2, 3], [4, 6]])
+    a = fibre_angles(x, ends, parse_flow_direction("1,0,0"))
+    assert np.allclose(a, [0, 90, 45])
+    r = fibre_angles(x, ends, "radial", np.array([-10.0, 0.0]))
+    # radial from (-10, 0): along x at the first fibre's midpoint (0.5, 0); at the
+    # second's (0, 0.5) tilted by atan(0.5 / 10) towards y
+    assert np.allclose(r[:2], [0, 90 - np.degrees(np.arctan(0.05))])
+    with pytest.raises(ValueError):
+        parse_flow_direction("1,0")
+
+
+@pytest.mark.parametrize("args,message", [
+    (["run"], "give a CASE"),
+    (["run", "--restart", "/nonexistent/run"], "no readable checkpoint in /nonexistent/run"),
+    (["export-vtk", "/nonexistent/run"], "no snapshots in /nonexistent/run"),
+    (["render", "/nonexistent/run"], "no snapshots in /nonexistent/run"),
+])
+def test_cli_errors(args, message):
+    r = run_command([sys.executable, "-m", "parsph.cli", *args], timeout=120)
+    assert r.returncode == 2 and message in r.stderr, (r.returncode, r.stderr)
+    assert r.stderr.count("\n") == 1
