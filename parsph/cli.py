@@ -95,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(CASE may be left out; --set and --end-time change the stored "
                         "configuration, except the keys that built the particles)")
     r.add_argument("--quiet", action="store_true", help="log warnings only (output.quiet = true)")
+    r.set_defaults(parser=r)
 
     e = sub.add_parser("export-vtk", help="write VTK files of the snapshots and a .pvd series",
                        description="Write one VTK file (.vtu, particles as vertices, fibres as "
@@ -155,9 +156,6 @@ def _default_out_dir(case: str, comm) -> Path:
 def _cmd_run(args, comm) -> int:
     if args.restart:
         return _cmd_restart(args, comm)
-    if args.case is None:
-        return _error(comm, "run: give a CASE (a built-in case name or a TOML file), or "
-                            "--restart DIR to continue a run")
     try:
         cfg = _load(args)
     except ConfigError as e:
@@ -257,6 +255,9 @@ def main(argv: list[str] | None = None) -> int:
             contextlib.redirect_stderr(devnull if quiet else sys.stderr):
         try:
             args = parser.parse_args(argv)
+            if args.command == "run" and args.case is None and args.restart is None:
+                args.parser.error("give a CASE (a built-in case name or a TOML file), or "
+                                  "--restart DIR to continue a run")
         except SystemExit as e:
             return e.code if isinstance(e.code, int) else EXIT_USAGE
     if args.command is None:

@@ -120,9 +120,10 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
         series = SnapshotSeries(out, cfg.output.interval_s, comm)
         checkpoints = Checkpointer(out, cfg.output.checkpoint_interval_s, comm)
         series.resume()
-        if comm.rank == 0:
+        if comm.rank == 0:  # a new run in DIR replaces what an earlier one left there
             (out / "config.toml").write_text(cfg.to_toml())
-            (out / LOG_NAME).unlink(missing_ok=True)
+            for stale in (LOG_NAME, checkpoint.CHECKPOINT_NAME, checkpoint.CHECKPOINT_NAME + ".tmp"):
+                (out / stale).unlink(missing_ok=True)
         progress.start(f"[parsph] start {cfg.case} ({version}): {state.n_total} particles on "
                        f"{comm.size} rank(s), to t = {cfg.end_time_s:g} s, in {out}", state.t)
     snapshot_s = []

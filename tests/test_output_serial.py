@@ -112,7 +112,6 @@ def test_fibre_angles():
 
 
 @pytest.mark.parametrize("args,message", [
-    (["run"], "give a CASE"),
     (["run", "--restart", "/nonexistent/run"], "no readable checkpoint in /nonexistent/run"),
     (["export-vtk", "/nonexistent/run"], "no snapshots in /nonexistent/run"),
     (["render", "/nonexistent/run"], "no snapshots in /nonexistent/run"),
@@ -121,3 +120,8 @@ def test_cli_errors(args, message):
     r = run_command([sys.executable, "-m", "parsph.cli", *args], timeout=120)
     assert r.returncode == 2 and message in r.stderr, (r.returncode, r.stderr)
     assert r.stderr.count("\n") == 1
+
+
+def test_cli_run_needs_a_case_or_restart():
+    r = run_command([sys.executable, "-m", "parsph.cli", "run"], timeout=120)
+    assert r.returncode == 2 and "usage: parsph run" in r.stderr and "--restart DIR" in r.stderr
