@@ -17,7 +17,7 @@ import h5py
 import numpy as np
 from mpi4py import MPI
 
-from decomposition.blocks import exscan_offset, to_key_blocks
+from decomposition.blocks import block_bounds, exscan_offset, to_key_blocks
 
 from . import __version__
 
@@ -67,8 +67,7 @@ def write_by_id(group: h5py.Group, fields: dict[str, tuple[np.ndarray, str]], id
     """
     arrays = {k: a for k, (a, _) in fields.items()}
     blocks, keys = to_key_blocks(comm, arrays, ids, n_total)
-    lo = int(comm.rank * n_total // comm.size)
-    hi = int((comm.rank + 1) * n_total // comm.size)
+    lo, hi = block_bounds(n_total, comm.size, comm.rank)
     dense = len(keys) == hi - lo and np.array_equal(keys, np.arange(lo, hi))
     if not comm.allreduce(bool(dense), op=MPI.LAND):
         raise ValueError(f"particle ids are not exactly 0..{n_total - 1}: cannot lay the "

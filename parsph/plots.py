@@ -32,6 +32,8 @@ def front_plot(summary: dict, path: Path) -> Path | None:
 
     T, Z = np.asarray(summary["front_history_T_Z_over_a"], dtype=float).T
     ref = reference()
+    t_max = max(T.max(), 1.0) * 1.05
+    ref = ref[ref[:, 0] <= t_max]  # the measurements over the time the run covers
     fig = Figure(figsize=(6, 4.2))
     ax = fig.add_subplot()
     ax.plot(T, Z, "-", color="C0", label=f"parsph, dx = {summary['spacing_m'] * 1e3:g} mm")
@@ -41,7 +43,7 @@ def front_plot(summary: dict, path: Path) -> Path | None:
     err = summary.get("front_error_max")
     if err is not None and np.isfinite(err):
         ax.set_title(f"dam break: largest front error {100 * err:.1f}% (T <= 3)")
-    ax.set_xlim(0, max(T.max(), 1.0) * 1.05)
+    ax.set_xlim(0, t_max)
     ax.grid(alpha=0.3)
     ax.legend()
     return _save(fig, path)

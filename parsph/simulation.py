@@ -14,13 +14,13 @@ from decomposition import Distributor, ParticleSet
 from . import checkpoint
 from . import operators as op
 from .cases import BUILDERS
-from .isph import Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
-from .kinds import FLUID, WALL
 from .checkpoint import Checkpointer, RunState, run_stream
 from .h5io import code_version
+from .isph import Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
+from .kinds import FLUID, WALL
 from .neighbours import build_neighbours
 from .progress import LOG_NAME, Progress
-from .snapshots import SNAPSHOT_FIELDS, SnapshotSeries, local_fibres, write_state
+from .snapshots import SNAPSHOT_FIELDS, XDMF_NAME, SnapshotSeries, local_fibres, write_state
 
 
 def physics_from_config(cfg) -> Physics:
@@ -167,18 +167,30 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
         snapshot()
     if checkpoints.last_step != state.steps:
         save()
+    summary = summarise(cfg, state, ph, version, series.index, snapshot_s)
+    if comm.rank == 0:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    progress.say(result_lines(summary, out))
+    write_final_state(out / "final_state.h5", state.ps, state.n_total, cfg, comm, state.t,
+                      state.steps, version)
+    progress.say(f"[parsph] end: {series.index} snapshots in {out / XDMF_NAME}, checkpoint at "
+                 f"step {state.steps} in {out / checkpoint.CHECKPOINT_NAME}, log in {out / LOG_NAME}")
+    return summary
+
+
+def summarise(cfg, state: RunState, ph: Physics, version: str, snapshots: int,
+              snapshot_s: list) -> dict:
+    """The run's summary.json: size and cost, the output, then the case's metrics."""
     ps, dist, n_total = state.ps, state.dist, state.n_total
     wall = state.wall_s
-    drift = state.rho0 / mean_interior_density(ps, dist, ph) - 1.0
-    n_fluid = dist.count(int((ps["kind"] != WALL).sum()))
     p_iters, v_iters = state.p_iters, state.v_iters
     summary = {
         "case": cfg.case,
         "parsph_version": version,
         "particles": n_total,
-        "fluid_particles": n_fluid,
+        "fluid_particles": dist.count(int((ps["kind"] != WALL).sum())),
         "fibres": dist.count(len(local_fibres(ps)[0])),
-        "ranks": comm.size,
+        "ranks": dist.size,
         "steps": state.steps,
         "simulated_time_s": state.t,
         "wall_time_s": wall,
@@ -187,20 +199,16 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
         "pressure_cg_iterations_max": int(np.max(p_iters)) if p_iters else 0,
         "viscous_cg_iterations_mean": float(np.mean(v_iters)) if v_iters else 0.0,
         "viscous_cg_iterations_max": int(np.max(v_iters)) if v_iters else 0,
-        "volume_drift": drift,
+        "volume_drift": state.rho0 / mean_interior_density(ps, dist, ph) - 1.0,
         "restarts": state.restarts,
-        "snapshots": series.index,
+        "snapshots": snapshots,
         "spacing_m": cfg.spacing_m,
     }
     if snapshot_s:
         summary["snapshot_bytes_per_particle"] = snapshot_s[-1][0] / n_total
         summary["snapshot_write_s_median"] = float(np.median([s for _, s in snapshot_s]))
-    summary.update(case.metrics(ps, dist, cfg, state.history))
+    summary.update(BUILDERS[cfg.case].metrics(ps, dist, cfg, state.history))
     summary["config"] = cfg.to_dict()
-    if comm.rank == 0:
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    progress.say(result_lines(summary, out))
-    write_final_state(out / "final_state.h5", ps, n_total, cfg, comm, state.t, state.steps, version)
     return summary
 
 

@@ -43,7 +43,7 @@ from decomposition.blocks import to_key_blocks
 from decomposition.groups import group_members
 
 from . import xdmf
-from .h5io import code_version, create, write_by_id, write_concatenated
+from .h5io import code_version, write_by_id, write_concatenated
 from .kinds import NAMES as KIND_NAMES
 
 #: the per-particle datasets of a snapshot and their units ("id" is the global id)

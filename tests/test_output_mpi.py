@@ -42,18 +42,36 @@ def restart(out, nprocs, steps, timeout=400):
     return out
 
 
-def rel_errors(a_path, b_path):
-    """max |a - b| / max |a| of each float dataset; the integer ones and the fibre ends
-    must be equal."""
+def differences(a_path, b_path):
+    """(max |a - b|, max |a|) of each float dataset (and of the fibre directions); the
+    integer datasets and the fibre ends must be equal."""
     with h5py.File(a_path) as a, h5py.File(b_path) as b:
         for k in INTS:
             assert np.array_equal(a[k][()], b[k][()]), (k, a_path, b_path)
         assert np.array_equal(a["fibres/ends"][()], b["fibres/ends"][()])
         assert a["fibres/ends"].shape[0] > 0
-        err = {k: float(np.abs(a[k][()] - b[k][()]).max() / max(np.abs(a[k][()]).max(), 1e-300))
-               for k in FLOATS}
-        err["fibres/direction"] = float(np.abs(a["fibres/direction"][()] - b["fibres/direction"][()]).max())
-        return err
+        out = {}
+        for k in (*FLOATS, "fibres/direction"):
+            x, y = a[k][()], b[k][()]
+            out[k] = (float(np.abs(x - y).max()), float(np.abs(x).max()))
+        return out
+
+
+def rel_errors(a_path, b_path):
+    """max |a - b| / max |a| of each float dataset of two files."""
+    return {k: d / max(m, 1e-300) for k, (d, m) in differences(a_path, b_path).items()}
+
+
+def series_errors(s1, s2):
+    """The largest difference of each field over two series of snapshots, relative to
+    the largest value the field takes in the run (early on, the pressure of the
+    channel is pure CG noise, 1e-9 Pa, so a snapshot's own maximum is no scale)."""
+    diff, scale = {}, {}
+    for st in s1:
+        for k, (d, m) in differences(s1[st], s2[st]).items():
+            diff[k] = max(diff.get(k, 0.0), d)
+            scale[k] = max(scale.get(k, 0.0), m)
+    return {k: diff[k] / max(scale[k], 1e-300) for k in diff}
 
 
 def bitwise(a_path, b_path):
@@ -95,19 +113,38 @@ def test_writers_on_synthetic_particles(tmp_path):
 
 def test_two_ranks_equal_one_rank_snapshots(tmp_path, runs):
     """Every snapshot of the 1-rank run agrees with the 2-rank one id by id to the
-    solver tolerance (1e-8 relative for CG tolerances 1e-10, as tests/test_isph_mpi.py)."""
+    solver tolerance (1e-8 of the field's largest value in the run, for CG tolerances
+    1e-10, as tests/test_isph_mpi.py)."""
     _, full, _ = runs
     one = run(tmp_path / "one", 1, 2 * N)
     s1, s2 = snapshots_by_step(one), snapshots_by_step(full)
     assert sorted(s1) == sorted(s2) and len(s1) >= 4, (sorted(s1), sorted(s2))
-    worst = {}
-    for st in s1:
-        for k, e in rel_errors(s1[st], s2[st]).items():
-            worst[k] = max(worst.get(k, 0.0), e)
+    worst = series_errors(s1, s2)
     print("1 rank vs 2 ranks, largest relative difference over the snapshots:", worst)
     assert all(e < 1e-8 for e in worst.values()), worst
     with h5py.File(s1[2 * N]) as a, h5py.File(s2[2 * N]) as b:
         assert abs(a.attrs["time_s"] - b.attrs["time_s"]) < 1e-12
+
+
+def test_two_ranks_equal_one_rank_bingham_channel(tmp_path):
+    """The same for the periodic Bingham channel (tau0 = 15 Pa, 2,016 particles), whose
+    apparent viscosity varies by orders of magnitude (the dam break's water has one
+    viscosity) and whose fibres cross the periodic wrap."""
+    sets = ["--quiet", "--set", "fluid.yield_stress_pa=15", "solver.pressure_rtol=1e-10",
+            "solver.viscous_rtol=1e-10", "output.interval_s=0.01", f"solver.max_steps={2 * N}"]
+    dirs = {}
+    for nprocs in (1, 2):
+        dirs[nprocs] = tmp_path / f"r{nprocs}"
+        run_mpi("run_output.py", nprocs, "--fibres", "3", "run", "poiseuille-bingham", "--out",
+                dirs[nprocs], *sets, timeout=300)
+    s1, s2 = snapshots_by_step(dirs[1]), snapshots_by_step(dirs[2])
+    assert sorted(s1) == sorted(s2) and len(s1) >= 3
+    with h5py.File(s1[2 * N]) as f:
+        eta = f["eta"][()][f["kind"][()] == 0]
+        assert eta.max() / eta.min() > 100        # plug and sheared zones
+    worst = series_errors(s1, s2)
+    print("Bingham channel, 1 rank vs 2 ranks:", worst)
+    assert all(e < 1e-8 for e in worst.values()), worst
 
 
 def test_restart_same_ranks_is_bitwise(tmp_path, runs):

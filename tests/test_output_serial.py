@@ -125,3 +125,37 @@ def test_cli_errors(args, message):
 def test_cli_run_needs_a_case_or_restart():
     r = run_command([sys.executable, "-m", "parsph.cli", "run"], timeout=120)
     assert r.returncode == 2 and "usage: parsph run" in r.stderr and "--restart DIR" in r.stderr
+
+
+def _ink(path):
+    from PIL import Image
+
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    return float((np.abs(img - 255).max(axis=2) > 3).mean())
+
+
+def test_plots_of_the_verification_cases(tmp_path):
+    """The Poiseuille profile and the hydrostatic pressure against their references,
+    from summaries shaped as the cases write them; the dam-break front plot is drawn in
+    tests/test_viewers.py from a real run."""
+    from parsph import plots
+    from parsph.cases.poiseuille import analytic
+
+    cfg = load_config("poiseuille-bingham", ["fluid.yield_stress_pa=15"]).to_dict()
+    g = cfg["geometry"]
+    y = np.linspace(-g["half_width_m"], g["half_width_m"], 25)
+    u = analytic(y, g["body_force_m_s2"], 1000.0, 10.0, 15.0, g["half_width_m"])
+    s = {"case": "poiseuille-bingham", "config": cfg, "profile_y_m": y.tolist(),
+         "profile_u_m_s": (u * 1.01).tolist(), "velocity_l2_error": 0.01}
+    assert plots.profile_plot(s, tmp_path / "profile.png") == tmp_path / "profile.png"
+    assert _ink(tmp_path / "profile.png") > 0.01
+    assert plots.front_plot(s, tmp_path / "front.png") is None      # not a dam break
+
+    cfg = load_config("hydrostatic").to_dict()
+    z = np.linspace(0, 0.2, 50)
+    final = {"x": np.column_stack([z * 0, z * 0, z]), "p": 1000 * 9.81 * (0.2 - z),
+             "kind": np.zeros(50, np.int8)}
+    s = {"case": "hydrostatic", "config": cfg, "base_pressure_error": 0.007}
+    assert plots.hydrostatic_plot(s, final, tmp_path / "p.png") == tmp_path / "p.png"
+    assert _ink(tmp_path / "p.png") > 0.01
+    assert plots.profile_plot(s, tmp_path / "none.png") is None
