@@ -199,12 +199,12 @@ def _cmd_restart(args, comm) -> int:
 
 def _on_root(comm, work) -> int:
     """Run ``work()`` (returning an exit status) on rank 0 alone; every rank returns its
-    status. Errors about the input print one line and give status 2."""
+    status. A missing input (no snapshots in DIR) prints one line and gives status 2."""
     status = 0
     if comm.Get_rank() == 0:
         try:
             status = work()
-        except (FileNotFoundError, ValueError) as e:
+        except FileNotFoundError as e:
             print(f"parsph: error: {e}", file=sys.stderr, flush=True)
             status = EXIT_USAGE
     return comm.bcast(status, root=0)
@@ -222,10 +222,14 @@ def _cmd_export_vtk(args, comm) -> int:
 
 
 def _cmd_render(args, comm) -> int:
-    def work():
-        from .render import parse_flow_direction, render_run
+    from .render import parse_flow_direction, render_run
 
+    try:
         flow = parse_flow_direction(args.flow_direction)
+    except ValueError as e:
+        return _error(comm, str(e))
+
+    def work():
         for path in render_run(Path(args.dir), flow=flow, animation=not args.no_animation):
             print(f"[parsph] wrote {path}", flush=True)
         return 0

@@ -115,6 +115,7 @@ def test_fibre_angles():
     (["run", "--restart", "/nonexistent/run"], "no readable checkpoint in /nonexistent/run"),
     (["export-vtk", "/nonexistent/run"], "no snapshots in /nonexistent/run"),
     (["render", "/nonexistent/run"], "no snapshots in /nonexistent/run"),
+    (["render", "/nonexistent/run", "--flow-direction", "1,0"], "--flow-direction '1,0': expected"),
 ])
 def test_cli_errors(args, message):
     r = run_command([sys.executable, "-m", "parsph.cli", *args], timeout=120)
