@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-#: a particle faster than this many times the free-fall speed over the box height (or
-#: the largest prescribed speed) means the step has gone unstable
+#: a particle faster than this many times the free-fall speed over the box (or the
+#: largest prescribed speed) means the step has gone unstable
 SPEED_FACTOR = 10.0
 
 
@@ -13,14 +13,13 @@ class RunFailure(RuntimeError):
     """The run cannot go on; the message says what, where and what to try."""
 
 
-def speed_limit(cfg, box, wall_speed: float) -> float:
-    """SPEED_FACTOR x max(sqrt(2 |g| H), the largest prescribed speed, 1 mm/s), m/s,
-    H the box's extent along gravity (or its largest extent without gravity)."""
-    g = np.asarray(cfg.gravity_m_s2, float)
-    extent = np.asarray(box.hi, float) - np.asarray(box.lo, float)
-    gn = float(np.linalg.norm(g))
-    height = float(np.abs(extent @ g) / gn) if gn > 0 else float(extent.max())
-    return SPEED_FACTOR * max(np.sqrt(2 * gn * height), wall_speed, 1e-3)
+def speed_limit(body_force, box, wall_speed: float) -> float:
+    """SPEED_FACTOR x max(sqrt(2 |g| L), the largest prescribed speed, 1 mm/s), m/s: ten
+    times the speed of a fall (or a push by the body force ``g``, gravity and any
+    driving force of the case, m/s^2) over the box's largest extent L."""
+    g = float(np.linalg.norm(np.asarray(body_force, float)))
+    extent = float((np.asarray(box.hi, float) - np.asarray(box.lo, float)).max())
+    return SPEED_FACTOR * max(np.sqrt(2 * g * extent), wall_speed, 1e-3)
 
 
 def check_step(report, t: float, step: int, limit: float) -> None:
