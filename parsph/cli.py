@@ -5,18 +5,29 @@
     parsph cases                                  the built-in cases, one a line
     parsph config CASE [--set key=value ...]      the resolved configuration as TOML
     parsph run CASE [--set key=value ...] [--spacing M] [--end-time S] [--out DIR] [--quiet]
+    parsph orientation DIR --normal nx,ny,nz --point x,y,z [--reference radial|x|y|z|ax,ay,az]
+                       [--centre x,y,z] [--rings R0,R1,...] [--json]
+    parsph section-image IMAGE --pixel-size MM --fibre-diameter MM [--volume-fraction VF]
+                       [--whole-section] [--overlay PATH] [--json]
 
 CASE is a built-in case name or a TOML file (see :mod:`parsph.config`). The same command
 works alone (one rank), under ``mpiexec -n N python -m mpi4py -m parsph.cli ...`` and as
 the ``parsph`` console script. Every rank parses and validates the same input, so a bad
 value fails on all of them at once: rank 0 prints one line ``parsph: error: <message>``
 to stderr, every rank exits with status 2, and MPI is finalised normally (no MPI_Abort).
+
+The analysis commands (``orientation``, ``section-image``) run on rank 0 alone (the
+other ranks wait for its exit status): they print the orientation factors by name, or
+with ``--json`` one JSON object with the same names (:mod:`parsph.orientation_report`).
+A vector whose first number is negative is written ``--normal=-1,0,0``.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import importlib
+import json
+import math
 import os
 import sys
 import time
@@ -87,6 +98,38 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(r)
     r.add_argument("--out", metavar="DIR", help="run directory (default runs/<case>-<YYYYmmdd-HHMMSS>)")
     r.add_argument("--quiet", action="store_true", help="log warnings only (output.quiet = true)")
+
+    o = sub.add_parser("orientation", help="fibre orientation of a run for a cut section",
+                       description="Fibre orientation of a finished run (DIR/final_state.h5): the "
+                                   "orientation factors of a cut section, the orientation tensor and "
+                                   "the PDF psi(theta, phi); figures are written into DIR.")
+    o.add_argument("run_dir", metavar="DIR", help="run directory holding final_state.h5")
+    o.add_argument("--normal", required=True, metavar="nx,ny,nz", help="normal of the section")
+    o.add_argument("--point", required=True, metavar="x,y,z", help="a point of the section (m)")
+    o.add_argument("--reference", metavar="radial|x|y|z|ax,ay,az",
+                   help="reference direction of the angles theta, phi (default the normal); radial: "
+                        "the horizontal radial direction from the vertical through --centre")
+    o.add_argument("--centre", metavar="x,y,z",
+                   help="centre of the radial reference and rings (m; default the horizontal "
+                        "centroid of the concrete)")
+    o.add_argument("--rings", metavar="R0,R1,...", help="ring edges about the centre (m), for "
+                                                        "per-ring orientation")
+    o.add_argument("--json", action="store_true", help="print one JSON object")
+
+    si = sub.add_parser("section-image", help="analyse an image of a cut section",
+                        description="Segment the fibre traces of a section image (a photo or a "
+                                    "rendered section), fit ellipses and print the orientation "
+                                    "factors; writes an overlay of the fitted ellipses.")
+    si.add_argument("image", metavar="IMAGE", help="greyscale or colour image file (PNG, JPEG, TIFF)")
+    si.add_argument("--pixel-size", required=True, metavar="MM", help="pixel size in mm")
+    si.add_argument("--fibre-diameter", required=True, metavar="MM", help="fibre diameter in mm")
+    si.add_argument("--volume-fraction", metavar="VF", help="fibre volume fraction (for the section "
+                                                            "count factor)")
+    si.add_argument("--whole-section", action="store_true",
+                    help="the image is the whole section (no trace extends past its frame): every "
+                         "trace counts, no edge correction")
+    si.add_argument("--overlay", metavar="PATH", help="overlay PNG (default IMAGE_overlay.png)")
+    si.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
 
@@ -142,7 +185,105 @@ def _cmd_run(args, comm) -> int:
     return 0
 
 
-_COMMANDS = {"cases": _cmd_cases, "config": _cmd_config, "run": _cmd_run}
+class _UsageError(Exception):
+    """A bad argument of an analysis command (one-line message)."""
+
+
+def _vector(text: str, option: str, names: str) -> list[float]:
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3 or not all(map(math.isfinite, v)):
+        raise _UsageError(f"{option} {text!r}: expected three numbers {names}")
+    return v
+
+
+def _positive(text: str, option: str, unit: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise _UsageError(f"{option} {text!r}: expected a number ({unit})") from None
+    if not (math.isfinite(v) and v > 0):
+        raise _UsageError(f"{option} {text!r}: must be > 0 ({unit})")
+    return v
+
+
+def _on_rank0(comm, work) -> int:
+    """Run ``work()`` (returning an exit status) on rank 0; every rank returns its status."""
+    status = work() if comm.Get_rank() == 0 else None
+    return comm.bcast(status, root=0)
+
+
+def _print_result(result: dict, as_json: bool, text) -> None:
+    if as_json:
+        print(json.dumps(result, indent=2), flush=True)
+    else:
+        print(text(result), flush=True)
+
+
+def _cmd_orientation(args, comm) -> int:
+    def work() -> int:
+        from .orientation_report import format_run_report, parse_reference, run_orientation
+        from .run_reader import RunReadError
+
+        try:
+            normal = _vector(args.normal, "--normal", "nx,ny,nz")
+            if not any(normal):
+                raise _UsageError(f"--normal {args.normal!r}: must not be zero")
+            point = _vector(args.point, "--point", "x,y,z (m)")
+            centre = _vector(args.centre, "--centre", "x,y,z (m)") if args.centre else None
+            rings = None
+            if args.rings:
+                try:
+                    rings = [float(x) for x in args.rings.split(",")]
+                except ValueError:
+                    rings = []
+                if len(rings) < 2 or any(b <= a for a, b in zip(rings, rings[1:])) or rings[0] < 0:
+                    raise _UsageError(f"--rings {args.rings!r}: expected two or more increasing "
+                                      f"radii >= 0 (m)")
+            try:
+                reference = parse_reference(args.reference)
+            except ValueError as e:
+                raise _UsageError(str(e)) from None
+            result = run_orientation(args.run_dir, normal, point, reference, centre, rings)
+        except (_UsageError, RunReadError) as e:
+            return _error(comm, str(e))
+        except OSError as e:
+            return _error(comm, f"cannot write the figures into {args.run_dir}: {e}")
+        _print_result(result, args.json, format_run_report)
+        return 0
+    return _on_rank0(comm, work)
+
+
+def _cmd_section_image(args, comm) -> int:
+    def work() -> int:
+        from .orientation_report import format_image_report, image_orientation
+
+        try:
+            px_m = _positive(args.pixel_size, "--pixel-size", "mm") * 1e-3
+            d_m = _positive(args.fibre_diameter, "--fibre-diameter", "mm") * 1e-3
+            vf = None
+            if args.volume_fraction is not None:
+                vf = _positive(args.volume_fraction, "--volume-fraction", "fibre volume fraction")
+                if vf >= 1:
+                    raise _UsageError(f"--volume-fraction {args.volume_fraction!r}: must be < 1")
+            if not Path(args.image).is_file():
+                raise _UsageError(f"{args.image}: no such image file")
+            overlay = Path(args.overlay) if args.overlay else \
+                Path(args.image).with_name(Path(args.image).stem + "_overlay.png")
+            result = image_orientation(args.image, px_m, d_m, vf, args.whole_section, overlay)
+        except _UsageError as e:
+            return _error(comm, str(e))
+        except (OSError, ValueError) as e:
+            return _error(comm, str(e).splitlines()[0] if str(e) else type(e).__name__)
+        _print_result(result, args.json, format_image_report)
+        return 0
+    return _on_rank0(comm, work)
+
+
+_COMMANDS = {"cases": _cmd_cases, "config": _cmd_config, "run": _cmd_run,
+             "orientation": _cmd_orientation, "section-image": _cmd_section_image}
 
 
 def main(argv: list[str] | None = None) -> int:
