@@ -31,7 +31,11 @@ Analysis (:func:`analyse_section_image`):
    filter of a pixel adds 1/12 px^2 to each variance, subtracted here), a uniform
    ellipse of full axes D_1 >= D_2 has C eigenvalues D^2 / 16, so major = 4 sqrt(lambda_1),
    minor = 4 sqrt(lambda_2), cos theta_n = minor / major, in-plane angle = the direction
-   of the first eigenvector;
+   of the first eigenvector. A nearly round trace (minor/major > 0.9, theta_n < 26 deg)
+   is refined by a least-squares fit of its coverage with the box-filter profile of the
+   edge (:func:`parsph.trace_fit.refine_ellipse`): the moments of a sampled outline err
+   by a few 1e-3 in minor/major depending on where the outline falls between pixel
+   centres, which near theta_n = 0 means degrees;
 5. the frame. A trace whose grown pixels reach the image border is *on the border*,
    and is always counted and reported. What happens to it depends on what the image is:
 
@@ -66,7 +70,7 @@ from pathlib import Path
 import numpy as np
 
 from .section import Traces, eta_crossing_mean, eta_crossing_weighted, eta_section_count
-from .trace_fit import ellipse_level, fit_blob
+from .trace_fit import ellipse_level, fit_blob, refine_ellipse
 
 __all__ = [
     "ImageTraces",
@@ -86,6 +90,8 @@ _RIM_PX = 2
 _MERGED_MINOR_FACTOR = 1.25
 _MERGED_FILL = 0.9
 _MERGED_SOLIDITY = 0.95
+#: Above this minor/major a trace's moment fit is refined (see the module notes).
+_ROUND_REFINE = 0.9
 
 
 # ---------------------------------------------------------------------------
@@ -476,6 +482,12 @@ def analyse_section_image(image, pixel_size_m: float, diameter_m: float,
             continue
         area, r, c, major, minor, ang, _ = _fit(cw, rr.astype(float), cc.astype(float))
         border, ew = edge_weight(*reg.bbox)
+        if minor > _ROUND_REFINE * major and not border:
+            # nearly round: the moments' ratio errors (~3e-3 at 11 px) would make theta_n
+            # err by degrees; a fit of the edge profile brings them to ~1e-3
+            fit = refine_ellipse(cw, cc.astype(float), -rr.astype(float), c, -r, major, minor, ang)
+            if fit is not None and 0.5 * minor < fit[3] <= fit[2] < 2 * major:
+                c, r, major, minor, ang = fit[0], -fit[1], fit[2], fit[3], fit[4]
         rows_out.append((r, c, major, minor, ang, border, False, ew, area))
     arr = np.array(rows_out, dtype=float).reshape(-1, 9)
     r, c, major, minor, ang = (arr[:, k] for k in range(5))

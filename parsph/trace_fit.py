@@ -1,4 +1,5 @@
-r"""Fitting ellipses to a blob of touching or overlapping fibre traces in a section image.
+r"""Fitting ellipses to fibre traces where moments are not enough: blobs of touching or
+overlapping traces (:func:`fit_blob`), and nearly round traces (:func:`refine_ellipse`).
 
 In a section every fibre trace is an ellipse whose minor axis is the fibre diameter d_f
 (DESIGN §3). Where traces touch or overlap, thresholding leaves one blob, and its
@@ -13,9 +14,11 @@ moments describe none of them. The blob is taken apart by analysis by synthesis:
    clip(1/2 - delta_k, 0, 1) with delta_k the first-order distance (px) of a pixel
    centre to the outline (a one-pixel anti-aliasing ramp), and K ellipses combine as
    1 - prod_k (1 - c_k);
-3. growth: where the observed coverage exceeds the model by more than 1/2 on an area of
-   at least a third of a trace's cross-section, an ellipse is added there and the fit
-   redone; kept when the cost falls by a third;
+3. growth: candidates with one more ellipse -- one placed where the observed coverage
+   exceeds the model by more than 1/2 on at least a third of a trace's cross-section,
+   or one ellipse split in two by a 2-means of its pixels (two traces side by side that
+   one compromise ellipse covers) -- are fitted, and the best is kept when it lowers
+   the cost by a third;
 4. pruning: an ellipse is dropped, or two are replaced by one, when the cost rises by
    less than a tenth of a round trace's area (px) without it (a single trace the
    watershed cut in two).
@@ -27,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ellipse_level", "fit_blob", "render_ellipses"]
+__all__ = ["ellipse_level", "fit_blob", "refine_ellipse", "render_ellipses"]
 
 #: Largest number of traces fitted to one blob.
 K_MAX = 8
@@ -151,28 +154,69 @@ def _fit(params, b, x, y, obs, q_max):
     return r.x.reshape(-1, 4), float(np.sum(r.fun ** 2))
 
 
-def _grow(params, cost, b, x, y, obs, q_max, shape):
-    """Add ellipses where the data exceed the model (see the module notes)."""
+def _two_means(px, py, w, start):
+    """Two clusters of the weighted points (px, py) from the centres ``start`` (2, 2)."""
+    c = np.array(start, dtype=float)
+    lab = np.zeros(len(px), dtype=int)
+    for _ in range(20):
+        d = (px[:, None] - c[None, :, 0]) ** 2 + (py[:, None] - c[None, :, 1]) ** 2
+        lab = np.argmin(d, axis=1)
+        if np.any(np.bincount(lab, minlength=2) == 0):
+            return None
+        new = np.array([[np.average(px[lab == k], weights=w[lab == k]),
+                         np.average(py[lab == k], weights=w[lab == k])] for k in (0, 1)])
+        if np.allclose(new, c):
+            break
+        c = new
+    return lab
+
+
+def _proposals(params, b, x, y, obs, shape):
+    """Candidate sets of one more ellipse: one where the data most exceed the model, and
+    each ellipse split in two (2-means of its pixels, started along either axis; this
+    takes apart two traces side by side that one compromise ellipse covers)."""
     from skimage import measure
 
-    min_area = np.pi * b * b / 3.0
     rows, cols = (-y).astype(int), x.astype(int)
-    while len(params) < K_MAX:
-        excess = np.zeros(shape)
-        excess[rows, cols] = obs - render_ellipses(params, b, x, y)
-        blobs = measure.label(excess > 0.5)
-        if blobs.max() == 0:
-            break
+    excess = np.zeros(shape)
+    excess[rows, cols] = obs - render_ellipses(params, b, x, y)
+    blobs = measure.label(excess > 0.5)
+    out = []
+    if blobs.max() > 0:
         areas = np.bincount(blobs.ravel())[1:]
         k = int(np.argmax(areas)) + 1
-        if areas[k - 1] < min_area:
+        if areas[k - 1] >= np.pi * b * b / 3.0:
+            sel = blobs[rows, cols] == k
+            out.append(np.vstack([params, _moment_params(obs[sel], x[sel], y[sel], b)]))
+    full = obs > 0.5
+    owner = np.argmax([_coverage_of(p, b, x, y) for p in params], axis=0)
+    for i, (xc, yc, q, th) in enumerate(params):
+        sel = full & (owner == i)
+        if sel.sum() < 8:
+            continue
+        a = b * np.exp(q)
+        for h, ang in ((0.5 * a, th), (b, th + np.pi / 2)):
+            dx, dy = h * np.cos(ang), h * np.sin(ang)
+            lab = _two_means(x[sel], y[sel], obs[sel], [[xc - dx, yc - dy], [xc + dx, yc + dy]])
+            if lab is None:
+                continue
+            halves = [_moment_params(obs[sel][lab == k], x[sel][lab == k], y[sel][lab == k], b)
+                      for k in (0, 1)]
+            out.append(np.vstack([np.delete(params, i, axis=0), *halves]))
+    return out
+
+
+def _grow(params, cost, b, x, y, obs, q_max, shape):
+    """Add ellipses while that lowers the cost by a third (see the module notes)."""
+    while len(params) < K_MAX:
+        best = None
+        for trial in _proposals(params, b, x, y, obs, shape):
+            t, c = _fit(trial, b, x, y, obs, q_max)
+            if best is None or c < best[1]:
+                best = (t, c)
+        if best is None or best[1] > (2.0 / 3.0) * cost:
             break
-        sel = blobs[rows, cols] == k
-        trial, trial_cost = _fit(np.vstack([params, _moment_params(obs[sel], x[sel], y[sel], b)]),
-                                 b, x, y, obs, q_max)
-        if trial_cost > (2.0 / 3.0) * cost:
-            break
-        params, cost = trial, trial_cost
+        params, cost = best
     return params, cost
 
 
@@ -242,3 +286,63 @@ def fit_blob(obs, own, d_px: float, q_max: float):
     for xc, yc, q, th in params:
         out.append((-yc, xc, 2.0 * b * np.exp(q), 2.0 * b, np.degrees(th) % 180.0))
     return out
+
+
+def _box_edge_coverage(s, nx, ny):
+    """Coverage of a unit pixel by the half-plane {signed distance < 0} whose outline
+    passes at signed distance ``s`` (px) from the pixel centre with unit normal
+    (nx, ny): the CDF at -s of U1 + U2, U1 ~ U(+-|nx|/2), U2 ~ U(+-|ny|/2) (the exact
+    box filter of a straight edge; piecewise quadratic in s)."""
+    p = np.maximum(np.abs(nx), np.abs(ny))
+    q = np.minimum(np.abs(nx), np.abs(ny))
+    t = np.clip(-s + 0.5 * (p + q), 0.0, p + q)  # from the lower end of the support [0, p + q]
+    qs = np.maximum(q, 1e-9)
+    low = t * t / (2 * p * qs)
+    mid = (t - 0.5 * q) / p
+    high = 1.0 - (p + q - t) ** 2 / (2 * p * qs)
+    out = np.where(t <= q, low, np.where(t <= p, mid, high))
+    return np.clip(np.where(q < 1e-9, np.clip(t / p, 0, 1), out), 0.0, 1.0)
+
+
+def _shape_coverage(params, x, y):
+    """Coverage of the pixels at (x, y) by the ellipse (xc, yc, m11, m12, m22): the points
+    with d^T M d <= 1, M = [[m11, m12], [m12, m22]]; the distance to the outline is
+    (sqrt(F) - 1) / |grad sqrt(F)|, exact for a circle."""
+    xc, yc, m11, m12, m22 = params
+    dx, dy = x - xc, y - yc
+    gx, gy = m11 * dx + m12 * dy, m12 * dx + m22 * dy
+    f = np.maximum(dx * gx + dy * gy, 1e-12)
+    r = np.sqrt(f)
+    gn = np.hypot(gx, gy) / r  # |grad sqrt(F)|
+    s = (r - 1.0) / np.maximum(gn, 1e-12)
+    return _box_edge_coverage(s, gx / np.maximum(np.hypot(gx, gy), 1e-12),
+                              gy / np.maximum(np.hypot(gx, gy), 1e-12))
+
+
+def refine_ellipse(obs, x, y, xc, yc, major, minor, angle_deg):
+    """Least-squares ellipse through the coverage ``obs`` at pixel centres (x, y), with
+    the exact box-filter profile of a straight edge at every outline pixel.
+
+    For nearly round traces: there theta_n = arccos(minor/major) is ill-conditioned
+    (d theta_n = -d ratio / sin theta_n), and the moments of a sampled outline carry
+    errors of a few 1e-3 in the ratio that depend on where the outline falls between
+    pixel centres (Sheppard's correction is exact only on average). The fit is in the
+    shape matrix M (so that a circle is not a singular point of the angle).
+
+    Returns (xc, yc, major, minor, angle_deg) (px, deg from x towards y).
+    """
+    from scipy.optimize import least_squares
+
+    t = np.radians(angle_deg)
+    rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    m = rot @ np.diag([4.0 / major ** 2, 4.0 / minor ** 2]) @ rot.T
+    p0 = np.array([xc, yc, m[0, 0], m[0, 1], m[1, 1]])
+    r = least_squares(lambda p: _shape_coverage(p, x, y) - obs, p0,
+                      x_scale=np.array([0.1, 0.1, 1e-3 * p0[2], 1e-3 * p0[2], 1e-3 * p0[2]]),
+                      diff_step=1e-6, max_nfev=100)
+    xc, yc, m11, m12, m22 = r.x
+    vals, vecs = np.linalg.eigh(np.array([[m11, m12], [m12, m22]]))
+    if not (r.success and vals[0] > 0):
+        return None
+    major, minor = 2.0 / np.sqrt(vals[0]), 2.0 / np.sqrt(vals[1])
+    return xc, yc, major, minor, np.degrees(np.arctan2(vecs[1, 0], vecs[0, 0])) % 180.0
