@@ -332,7 +332,7 @@ def _solidity(cov) -> float:
     across; the sub-pixel outline keeps one ellipse above 0.96 at any size, while two
     touching ellipses stay below 0.9 (two touching circles: 2 pi / (pi + 4) = 0.88).
     """
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull, QhullError
 
     pts = _outline(cov)
     if len(pts) < 4:
@@ -341,7 +341,7 @@ def _solidity(cov) -> float:
     area = 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
     try:
         hull = ConvexHull(pts).volume  # the area, in 2D
-    except Exception:  # degenerate (collinear) outline: a line is convex
+    except QhullError:  # degenerate (collinear) outline: a line is convex
         return 1.0
     return float(area / hull) if hull > 0 else 1.0
 
