@@ -6,7 +6,9 @@ the quantity:
 
 - the dam-break surge front Z/a against T = t sqrt(2 g / a), with Martin & Moyce (1952);
 - the Bingham Poiseuille velocity profile against the analytic one;
-- the hydrostatic pressure against rho g (H - z).
+- the hydrostatic pressure against rho g (H - z);
+- the slump spread against time with t500 marked and the lab values beside it;
+- the fibre angles in simple shear against Jeffery's cot(phi) = cot(phi0) + gdot t.
 """
 from __future__ import annotations
 
@@ -95,4 +97,57 @@ def hydrostatic_plot(summary: dict, final_state: dict, path: Path) -> Path | Non
     ax.set_title("hydrostatic column" + (f": base pressure error {100 * err:.1f}%" if err is not None else ""))
     ax.grid(alpha=0.3)
     ax.legend()
+    return _save(fig, path)
+
+
+def spread_plot(summary: dict, path: Path) -> Path | None:
+    """The slump spread (mean of two perpendicular diameters) against time, with 500 mm
+    and t500 marked and the laboratory spread and t500 of the mix where known."""
+    if "spread_history" not in summary:
+        return None
+    t, d = np.asarray(summary["spread_history"], dtype=float).T
+    fig = Figure(figsize=(6, 4.2))
+    ax = fig.add_subplot()
+    ax.plot(t, d * 1e3, "-", color="C0", label=f"parsph, dx = {summary['spacing_m'] * 1e3:g} mm")
+    ax.axhline(500, color="0.6", lw=0.8, ls=":")
+    t500 = summary.get("t500_s")
+    if t500 is not None and np.isfinite(t500):
+        ax.plot([t500], [500], "o", color="C0", label=f"t500 = {t500:.2f} s")
+    lab_sf, lab_t500 = summary.get("lab_final_spread_m"), summary.get("lab_t500_s")
+    if lab_sf:
+        ax.axhline(lab_sf * 1e3, color="k", lw=1, ls="--", label=f"lab spread {lab_sf * 1e3:.0f} mm")
+    if lab_t500:
+        ax.plot([lab_t500], [500], "s", color="k", mfc="none", label=f"lab t500 = {lab_t500:g} s")
+    ax.set_xlabel("time from the start of the lift (s)")
+    ax.set_ylabel("spread diameter (mm)")
+    ax.set_title(f"{summary['case']}: final spread {summary.get('final_spread_m', float('nan')) * 1e3:.0f} mm")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    return _save(fig, path)
+
+
+def jeffery_plot(summary: dict, path: Path) -> Path | None:
+    """The fibre angles phi(t) of the shear-fibre case against Jeffery's
+    cot(phi) = cot(phi0) + gdot t."""
+    if "angle_history_t_s_phi_deg" not in summary:
+        return None
+    from .cases.shear_fibre import reference
+
+    h = np.asarray(summary["angle_history_t_s_phi_deg"], dtype=float)
+    gdot = summary["config"]["geometry"]["shear_rate_1_s"]
+    phi0 = np.radians(summary["fibre_angles_initial_deg"])
+    tt = np.linspace(0, h[-1, 0], 200)
+    fig = Figure(figsize=(6, 4.2))
+    ax = fig.add_subplot()
+    for k, p0 in enumerate(phi0):
+        ax.plot(gdot * tt, np.degrees(reference(p0, gdot * tt)), "-", color="k", lw=0.8,
+                label="Jeffery, xi = 1" if k == 0 else None)
+        ax.plot(gdot * h[::5, 0], h[::5, 1 + k], "o", ms=3, color=f"C{k}",
+                label=f"parsph, phi0 = {np.degrees(p0):.0f} deg")
+    ax.set_xlabel(r"shear strain $\dot\gamma t$")
+    ax.set_ylabel("angle to the flow phi (deg)")
+    err = summary.get("angle_error_max")
+    ax.set_title("fibres in shear" + (f": largest error {100 * err:.2f}% of the turn" if err is not None else ""))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     return _save(fig, path)

@@ -183,7 +183,9 @@ def render_run(run_dir: Path, flow=None, animation: bool = True) -> list[Path]:
         final_state = read_snapshot(final) if final.exists() else {}
         for path in (plots.front_plot(summary, out / "front.png"),
                      plots.profile_plot(summary, out / "profile.png"),
-                     plots.hydrostatic_plot(summary, final_state, out / "pressure.png")):
+                     plots.hydrostatic_plot(summary, final_state, out / "pressure.png"),
+                     plots.spread_plot(summary, out / "spread.png"),
+                     plots.jeffery_plot(summary, out / "fibre_angles.png")):
             if path is not None:
                 written.append(path)
     return written

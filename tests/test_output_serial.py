@@ -160,3 +160,27 @@ def test_plots_of_the_verification_cases(tmp_path):
     assert plots.hydrostatic_plot(s, final, tmp_path / "p.png") == tmp_path / "p.png"
     assert _ink(tmp_path / "p.png") > 0.01
     assert plots.profile_plot(s, tmp_path / "none.png") is None
+
+
+def test_plots_of_the_slump_spread_and_the_fibres_in_shear(tmp_path):
+    """The spread against time with t500 and the lab values, and the fibre angles in
+    shear against Jeffery, from summaries shaped as the cases write them."""
+    from parsph import plots
+    from parsph.cases.shear_fibre import FIBRE_ANGLES_DEG, reference
+
+    t = np.linspace(0, 8, 100)
+    s = {"case": "slump-mix1", "spacing_m": 0.00615, "spread_history": np.column_stack(
+        [t, 0.2 + 0.55 * (1 - np.exp(-t / 2))]).tolist(), "t500_s": 1.7, "final_spread_m": 0.74,
+         "lab_final_spread_m": 0.76, "lab_t500_s": 3.0}
+    assert plots.spread_plot(s, tmp_path / "spread.png") == tmp_path / "spread.png"
+    assert _ink(tmp_path / "spread.png") > 0.01
+    assert plots.jeffery_plot(s, tmp_path / "none.png") is None
+
+    cfg = load_config("shear-fibre").to_dict()
+    phi0 = np.radians(FIBRE_ANGLES_DEG)
+    hist = [[tt, *np.degrees(reference(phi0, tt))] for tt in np.linspace(0, 10, 60)]
+    s = {"case": "shear-fibre", "config": cfg, "angle_history_t_s_phi_deg": hist,
+         "fibre_angles_initial_deg": list(FIBRE_ANGLES_DEG), "angle_error_max": 0.0146}
+    assert plots.jeffery_plot(s, tmp_path / "jeffery.png") == tmp_path / "jeffery.png"
+    assert _ink(tmp_path / "jeffery.png") > 0.01
+    assert plots.spread_plot(s, tmp_path / "none.png") is None

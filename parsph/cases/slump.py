@@ -189,4 +189,10 @@ def metrics(ps, dist, cfg, history) -> dict:
     out["final_height_m"] = zmax
     out["height_over_radius"] = zmax / (0.5 * mean_d)
     out["lift_time_s"] = cfg.geometry.lift_time_s
+    name = cfg.case.removeprefix("slump-")
+    if name in ("mix1", "mix2"):
+        from ..mixes import seed_mix
+
+        mix = seed_mix(name)
+        out["lab_final_spread_m"], out["lab_t500_s"] = mix.lab_spread_m, mix.lab_t500_s
     return out
