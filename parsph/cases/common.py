@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from decomposition import Box
+
+from ..geometry import lattice
 from ..kinds import FLUID, WALL
 
 
@@ -37,3 +40,26 @@ def particle_fields(fluid: np.ndarray, wall: np.ndarray, dx: float, rho: float,
         "wall_depth": depth,
         "wall_slip": np.zeros(n, np.int8),
     }
+
+
+def periodic_lengths(cfg) -> tuple[float, float]:
+    """``geometry.length_m`` and ``geometry.depth_m`` rounded to whole spacings: a
+    periodic length must hold a whole number of spacings, or the lattice has a gap (or
+    an overlap) across the wrap."""
+    dx = cfg.spacing_m
+    return tuple(max(round(v / dx), 1) * dx for v in (cfg.geometry.length_m, cfg.geometry.depth_m))
+
+
+def plane_channel(cfg, layers: int) -> tuple[Box, dict[str, np.ndarray]]:
+    """The fields and box of a plane channel: fluid between plates at y = -+H
+    (``geometry.half_width_m``) of ``layers`` lattice layers each, periodic along x and
+    z over :func:`periodic_lengths`."""
+    dx, H = cfg.spacing_m, cfg.geometry.half_width_m
+    L, D = periodic_lengths(cfg)
+    fluid = lattice((0, -H, 0), (L, H, D), dx)
+    t = layers * dx
+    wall = np.concatenate([lattice((0, -H - t, 0), (L, -H, D), dx), lattice((0, H, 0), (L, H + t, D), dx)])
+    box = Box((0, -H - t - dx, 0), (L, H + t + dx, D), periodic=(True, False, True))
+    normal = np.zeros_like(wall)
+    normal[:, 1] = -np.sign(wall[:, 1])
+    return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3, normal, np.abs(wall[:, 1]) - H)

@@ -11,11 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from decomposition import Box
-
-from ..geometry import lattice
 from ..kinds import FLUID
-from .common import particle_fields
+from .common import plane_channel
 
 WALL_LAYERS = 3
 #: a stretch of the profile flatter than this share of its steepest slope is plug
@@ -23,18 +20,7 @@ PLUG_SLOPE = 0.05
 
 
 def setup(cfg):
-    dx = cfg.spacing_m
-    H = cfg.geometry.half_width_m
-    # a periodic length must hold a whole number of spacings, or the lattice has a gap
-    # (or an overlap) across the wrap
-    L, D = (max(round(v / dx), 1) * dx for v in (cfg.geometry.length_m, cfg.geometry.depth_m))
-    fluid = lattice((0, -H, 0), (L, H, D), dx)
-    t = WALL_LAYERS * dx
-    wall = np.concatenate([lattice((0, -H - t, 0), (L, -H, D), dx), lattice((0, H, 0), (L, H + t, D), dx)])
-    box = Box((0, -H - t - dx, 0), (L, H + t + dx, D), periodic=(True, False, True))
-    normal = np.zeros_like(wall)
-    normal[:, 1] = -np.sign(wall[:, 1])
-    return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3, normal, np.abs(wall[:, 1]) - H)
+    return plane_channel(cfg, WALL_LAYERS)
 
 
 def body_force(cfg) -> np.ndarray:

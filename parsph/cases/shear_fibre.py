@@ -14,11 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from decomposition import Box
-
 from ..fibres import directions, place_fibres
-from ..geometry import lattice
-from .common import particle_fields
+from .common import periodic_lengths, plane_channel
 
 WALL_LAYERS = 3
 #: the initial angles phi0 of the fibres in the plane of shear, degrees from the flow
@@ -27,25 +24,12 @@ FIBRE_ANGLES_DEG = (30.0, 60.0, 90.0, 120.0, 150.0)
 MIDPOINT_OFFSET = 0.125
 
 
-def lengths(cfg) -> tuple[float, float]:
-    """The periodic lengths along x and z, rounded to whole spacings (a periodic
-    lattice with a gap or an overlap across the wrap would disturb the flow)."""
-    dx = cfg.spacing_m
-    return tuple(max(round(v / dx), 1) * dx for v in (cfg.geometry.length_m, cfg.geometry.depth_m))
-
-
 def setup(cfg):
     dx = cfg.spacing_m
     g = cfg.geometry
     H, gdot = g.half_width_m, g.shear_rate_1_s
-    L, D = lengths(cfg)
-    fluid = lattice((0, -H, 0), (L, H, D), dx)
-    t = WALL_LAYERS * dx
-    wall = np.concatenate([lattice((0, -H - t, 0), (L, -H, D), dx), lattice((0, H, 0), (L, H + t, D), dx)])
-    box = Box((0, -H - t - dx, 0), (L, H + t + dx, D), periodic=(True, False, True))
-    normal = np.zeros_like(wall)
-    normal[:, 1] = -np.sign(wall[:, 1])
-    fields = particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3, normal, np.abs(wall[:, 1]) - H)
+    L, D = periodic_lengths(cfg)
+    box, fields = plane_channel(cfg, WALL_LAYERS)
     # the steady Couette profile from the start; the plates move at -+gdot H
     fields["v"][:, 0] = gdot * np.clip(fields["x"][:, 1], -H, H)
     n = len(FIBRE_ANGLES_DEG)
