@@ -158,8 +158,9 @@ def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float)
     return min(dt, remaining)
 
 
-#: a dense grid of more cells than this is not worth building to find the idle walls
-ACTIVE_GRID_MAX = 4_000_000
+#: a dense grid of more cells than this (8 MB summed over the ranks every step) is not
+#: worth building to find the idle walls: then every wall takes part
+ACTIVE_GRID_MAX = 1_000_000
 
 
 def active_particles(ps: ParticleSet, dist: Distributor, reach: float) -> np.ndarray:
@@ -175,13 +176,19 @@ def active_particles(ps: ParticleSet, dist: Distributor, reach: float) -> np.nda
     shape = np.maximum(np.ceil((hi - lo) / reach).astype(np.int64), 1)
     if np.prod(shape) > ACTIVE_GRID_MAX or dist.count(int(wall.sum())) == 0:
         return np.ones(len(ps), bool)
+
     def cell_of(x):
         return np.clip(np.floor((x - lo) / reach).astype(np.int64), 0, shape - 1)
+
     occupied = np.zeros(shape)
     c = cell_of(ps["x"][~wall])
     occupied[c[:, 0], c[:, 1], c[:, 2]] = 1.0
     occupied = dist.sum(occupied.ravel()).reshape(shape) > 0
-    near = np.pad(occupied, 1)
+    # one cell of margin on every side; across a periodic face it is the far side's cells
+    near = occupied
+    for axis, periodic in enumerate(box.periodic):
+        width = [(1, 1) if a == axis else (0, 0) for a in range(3)]
+        near = np.pad(near, width, mode="wrap" if periodic else "constant")
     grown = np.zeros_like(occupied)
     for i in range(3):
         for j in range(3):
