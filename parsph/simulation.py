@@ -217,6 +217,28 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
     return summary
 
 
+def orientation_summary(ps: ParticleSet, dist: Distributor) -> dict:
+    """The orientation of all fibres at the end (DESIGN.md section 3), over every rank:
+    the volume orientation factors eta_volume = <|p . e|> about the axes x, y, z, and the
+    orientation tensor a2 = <p p> (Advani & Tucker) with its eigenvalues (descending) and
+    principal direction. Section factors come from ``parsph orientation``."""
+    from .fibres import directions
+
+    _, p = directions(ps["x"], ps.groups, ps.ids, dist.box)
+    n = dist.count(len(p))
+    eta = dist.sum(np.abs(p).sum(axis=0)) / n
+    a2 = dist.sum((p.T @ p).ravel()).reshape(3, 3) / n
+    w, vec = np.linalg.eigh(a2)
+    principal = vec[:, -1] * np.sign(vec[np.argmax(np.abs(vec[:, -1])), -1])
+    return {
+        "fibres": int(n),
+        "eta_volume_x": float(eta[0]), "eta_volume_y": float(eta[1]), "eta_volume_z": float(eta[2]),
+        "a2": a2.tolist(),
+        "a2_eigenvalues": w[::-1].tolist(),
+        "a2_principal_direction": principal.tolist(),
+    }
+
+
 def summarise(cfg, state: RunState, ph: Physics, version: str, snapshots: int,
               snapshot_s: list) -> dict:
     """The run's summary.json: size and cost, the output, then the case's metrics."""
@@ -249,6 +271,7 @@ def summarise(cfg, state: RunState, ph: Physics, version: str, snapshots: int,
     if summary["fibres"]:
         summary.update({k: state.extra[k] for k in ("fibre_stretch_per_step_max", "fibre_length_error_max")
                         if k in state.extra})
+        summary["orientation"] = orientation_summary(ps, dist)
     summary.update(BUILDERS[cfg.case].metrics(ps, dist, cfg, state.history))
     summary["config"] = cfg.to_dict()
     return summary

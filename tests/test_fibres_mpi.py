@@ -37,6 +37,10 @@ def test_shear_fibre_follows_jeffery(tmp_path):
     # every fibre has turned towards the flow, none past it
     final, ref = np.array(s["fibre_angles_final_deg"]), np.array(s["fibre_angles_reference_final_deg"])
     assert np.all(final < 10.0) and np.all(np.abs(final - ref) < 1.0)
+    # so the fibres lie along the flow: a2's principal direction is x
+    o = s["orientation"]
+    assert o["a2_eigenvalues"][0] > 0.95 and abs(o["a2_principal_direction"][0]) > 0.99
+    assert o["eta_volume_x"] > 0.99 > 0.2 > o["eta_volume_z"]
 
 
 @pytest.mark.parametrize("case,nprocs,sets", [
@@ -61,6 +65,12 @@ def test_fibres_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     ends = f1["kind"] == FIBRE_END
     assert np.abs(f1["x"][ends] - fn["x"][ends]).max() < 1e-8 * np.abs(f1["x"]).max()
     assert many["fibre_length_error_max"] < 1e-6
+    # the orientation summary: the same on every rank count, a2 of unit trace
+    o1, on = one["orientation"], many["orientation"]
+    assert o1["fibres"] == on["fibres"] == one["fibres"]
+    assert np.trace(np.array(o1["a2"])) == pytest.approx(1.0, abs=1e-12)
+    assert np.abs(np.array(o1["a2"]) - np.array(on["a2"])).max() < 1e-8
+    assert abs(o1["eta_volume_x"] - on["eta_volume_x"]) < 1e-8
     if case == "shear-fibre":
         # a fibre crossed a slab face during the run (its midpoint changed rank)
         assert many["fibre_rank_changes"] >= 1
