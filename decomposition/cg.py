@@ -1,8 +1,9 @@
 """Distributed preconditioned conjugate gradients."""
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from mpi4py import MPI
@@ -13,12 +14,16 @@ from .reduce import global_dot
 @dataclass(frozen=True)
 class CGResult:
     """What a solve returns: the solution (owned entries), the iterations taken, the
-    final relative residual ||b - A x|| / ||b|| and whether it reached the tolerance."""
+    final relative residual ||b - A x|| / ||b|| and whether it reached the tolerance;
+    ``seconds`` splits the solve's wall time into ``matvec``, ``refresh`` (the halo
+    exchange before each matvec), ``reduce`` (the global inner products) and
+    ``precond``; the rest is the vector updates."""
 
     x: np.ndarray
     iterations: int
     residual: float
     converged: bool
+    seconds: dict = field(default_factory=dict, compare=False)
 
 
 def cg(
@@ -62,51 +67,70 @@ def cg(
     reduction: every rank sees the same alpha and beta and the same stopping decision.
     """
     b = np.asarray(b, dtype=np.float64)
+    clock = time.perf_counter
+    seconds = {"matvec": 0.0, "refresh": 0.0, "reduce": 0.0, "precond": 0.0}
 
     def apply(v):
+        t0 = clock()
         full = v if refresh is None else np.concatenate([v, refresh(v)])
-        return matvec(full)
+        t1 = clock()
+        out = matvec(full)
+        seconds["refresh"] += t1 - t0
+        seconds["matvec"] += clock() - t1
+        return out
+
+    def dot(a, c):
+        t0 = clock()
+        out = global_dot(comm, a, c)
+        seconds["reduce"] += clock() - t0
+        return out
 
     if precond is None:
-        def psolve(r):
+        def apply_m(r):
             return r
     elif callable(precond):
-        psolve = precond
+        apply_m = precond
     else:
         minv = np.asarray(precond, dtype=np.float64)
 
-        def psolve(r):
+        def apply_m(r):
             return minv * r
 
+    def psolve(r):
+        t0 = clock()
+        out = apply_m(r)
+        seconds["precond"] += clock() - t0
+        return out
+
     x = np.zeros_like(b) if x0 is None else np.array(x0, dtype=np.float64, copy=True).reshape(b.shape)
-    bnorm = np.sqrt(global_dot(comm, b, b))
+    bnorm = np.sqrt(dot(b, b))
     target = max(rtol * bnorm, atol)
     if bnorm == 0.0:
-        return CGResult(np.zeros_like(b), 0, 0.0, True)
+        return CGResult(np.zeros_like(b), 0, 0.0, True, seconds)
     r = b - apply(x) if x0 is not None else b.copy()
-    rnorm = np.sqrt(global_dot(comm, r, r))
+    rnorm = np.sqrt(dot(r, r))
     if rnorm <= target:
-        return CGResult(x, 0, rnorm / bnorm, True)
+        return CGResult(x, 0, rnorm / bnorm, True, seconds)
     z = psolve(r)
     p = z.copy()
-    rz = global_dot(comm, r, z)
+    rz = dot(r, z)
     it = 0
     while it < maxiter:
         it += 1
         q = apply(p)
-        pq = global_dot(comm, p, q)
+        pq = dot(p, q)
         if pq <= 0.0:
             # A not positive definite along p (or p = 0): report what we have.
             break
         alpha = rz / pq
         x += alpha * p
         r -= alpha * q
-        rnorm = np.sqrt(global_dot(comm, r, r))
+        rnorm = np.sqrt(dot(r, r))
         if rnorm <= target:
-            return CGResult(x, it, rnorm / bnorm, True)
+            return CGResult(x, it, rnorm / bnorm, True, seconds)
         z = psolve(r)
-        rz_new = global_dot(comm, r, z)
+        rz_new = dot(r, z)
         p *= rz_new / rz
         p += z
         rz = rz_new
-    return CGResult(x, it, rnorm / bnorm, rnorm <= target)
+    return CGResult(x, it, rnorm / bnorm, rnorm <= target, seconds)

@@ -44,6 +44,7 @@ from .fibres import hold_length
 from .kinds import FIBRE_END, WALL
 from .neighbours import build_neighbours
 from .rheology import apparent_viscosity
+from .timing import PhaseTimer
 
 #: |grad C| h above which a particle is on the free surface: about 0.43 to 0.64 on a
 #: flat surface, at a corner and at an edge beside a wall; below 0.04 one layer in
@@ -200,24 +201,32 @@ def active_particles(ps: ParticleSet, dist: Distributor, reach: float) -> np.nda
     return active
 
 
-def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[ParticleSet, StepReport]:
+def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
+         timer: PhaseTimer | None = None) -> tuple[ParticleSet, StepReport]:
     """Advance the owned particles ``ps`` by ``dt``; returns the new owned set. Walls far
     from the mix (:func:`active_particles`) sit the step out and only move with their
-    prescribed velocity."""
+    prescribed velocity. ``timer`` (:class:`parsph.timing.PhaseTimer`) collects the wall
+    time of each phase."""
+    tm = PhaseTimer() if timer is None else timer
+    tm.start()
     active = active_particles(ps, dist, 2.0 * ph.h)
     idle = None
     if not dist.count(int(active.sum())) == dist.count(len(ps)):
         idle = ps.take(np.flatnonzero(~active))
         idle["x"] = idle["x"] + dt * idle["v"]
         ps = ps.take(np.flatnonzero(active))
-    ps, report = _step_active(ps, dist, ph, dt)
+    ps, report = _step_active(ps, dist, ph, dt, tm)
     if idle is not None:
         ps = ParticleSet.concatenate([ps, idle])
+    tm.lap("corrector")
     # 7. migration
-    return dist.migrate(ps), report
+    ps = dist.migrate(ps)
+    tm.lap("migration")
+    return ps, report
 
 
-def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> tuple[ParticleSet, StepReport]:
+def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
+                 tm: PhaseTimer) -> tuple[ParticleSet, StepReport]:
     n = len(ps)
     h, support = ph.h, 2.0 * ph.h
 
@@ -229,6 +238,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
     rho_a = np.concatenate([ps["rho"], gh["rho"]])
     kind_a = np.concatenate([ps["kind"], gh["kind"]])
     off, idx, r_ij = build_neighbours(xa, support, n)
+    tm.lap("neighbours")
     divr = op.divergence_of_position(off, idx, xa, vol_a, h)
     gc = op.concentration_gradient(off, idx, xa, vol_a, h, ph.dx)
     gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
@@ -240,6 +250,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
     free = ((divr < ph.free_surface_threshold)
             | ((gc_h > FREE_SURFACE_GRADIENT) & (divr < FULL_SUPPORT))) & ~wall
     corr = op.correction_matrices(off, idx, xa, vol_a, h)
+    tm.lap("surface")
 
     # 2.-3. rheology and the implicit viscous predictor, as a fixed point: the apparent
     # viscosity from the velocity at the start of the step, then (picard_iterations > 1)
@@ -260,7 +271,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
         eta_a = np.concatenate([eta, dist.refresh(eta)])
         previous = v_star
         v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a,
-                                         normal_a, depth_a, beta_a, previous)
+                                         normal_a, depth_a, beta_a, previous, tm)
         vis_iters += vis.iterations
         if sweep + 1 < ph.picard_iterations:
             change = dist.max(np.abs(v_star - previous), empty=0.0)
@@ -282,7 +293,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
         rho_k = op.kernel_density(off, idx, r_ij, m_a, h) / (ph.lattice_density * ps["rho"])
         full = ~wall & ~free & (divr > FULL_SUPPORT)
         div = div + np.where(full, ph.density_relaxation * (1.0 - rho_k) / dt, 0.0)
-    p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc)
+    p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm)
     ps["p"] = p
     ps["free_surface"] = free.astype(np.int8)
 
@@ -311,7 +322,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
 
 
 def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a, normal_a, depth_a,
-                       beta_a, x0):
+                       beta_a, x0, tm):
     n = len(ps)
     c = ph.laplacian_factor * op.laplacian_weights(off, idx, xa, vol_a, eta_a, ph.h, True)
     unknown_a = kind_a != WALL
@@ -330,15 +341,18 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
         op.masked_matvec(off, idx, c, dt, diag, unknown_a, u_all, out)
         return out.copy()
 
+    tm.lap("viscous_assembly")
     res = dist.cg(matvec, rhs, precond=(1.0 / diag)[:, None], x0=x0,
                   rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
+    tm.lap("viscous_solve")
+    tm.add_cg("viscous", res)
     if not res.converged:
         raise CGFailure(f"viscous CG did not converge in {res.iterations} iterations "
                         f"(relative residual {res.residual:.2e})")
     return res.x, res
 
 
-def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc):
+def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm):
     n = len(ps)
     c = op.laplacian_weights(off, idx, xa, vol_a, 1.0 / rho_a, ph.h, True)
     # Walls are not a conductor: with wall-wall couplings the pressure flux of the fluid
@@ -379,8 +393,11 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
             op.masked_matvec(off, idx, c, 1.0, diag, unknown_a, p_all.reshape(-1, 1), out)
             return out[:, 0].copy()
 
+        tm.lap("pressure_assembly")
         res = dist.cg(matvec, rhs, precond=1.0 / diag, x0=np.where(unknown, x0, 0.0),
                       rtol=ph.pressure_rtol, maxiter=ph.cg_maxiter)
+        tm.lap("pressure_solve")
+        tm.add_cg("pressure", res)
         if not res.converged:
             raise CGFailure(f"pressure CG did not converge in {res.iterations} iterations "
                             f"(relative residual {res.residual:.2e})")

@@ -23,6 +23,7 @@ from .kinds import FIBRE_END, FLUID, WALL
 from .neighbours import build_neighbours
 from .progress import LOG_NAME, Progress
 from .snapshots import SNAPSHOT_FIELDS, XDMF_NAME, SnapshotSeries, local_fibres, write_state
+from .timing import PhaseTimer
 
 
 def physics_from_config(cfg) -> Physics:
@@ -107,12 +108,15 @@ def fresh_state(cfg, comm: MPI.Comm, ph: Physics) -> RunState:
                     rho0=mean_interior_density(ps, dist, ph))
 
 
-def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) -> dict:
+def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False,
+        timer: PhaseTimer | None = None) -> dict:
     """Run ``cfg`` to its end time in the run directory ``out``: snapshots with their
     XDMF series every ``output.interval_s``, checkpoints every
     ``output.checkpoint_interval_s`` and at the end, ``run.log``, ``summary.json`` and
     ``final_state.h5``. With ``restart``, continue from ``out/checkpoint.h5`` (on any
-    rank count). Returns the summary (on every rank)."""
+    rank count). Returns the summary (on every rank). ``timer`` collects the wall time
+    of each phase of every step (a benchmark passes its own to read it per step)."""
+    timer = PhaseTimer() if timer is None else timer
     out = Path(out)
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
@@ -168,6 +172,7 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
     wall_speed = case.lift_speed(cfg) if hasattr(case, "lift_speed") else 0.0
     wall_speed = max(wall_speed, state.dist.max(np.sqrt((state.ps["v"] ** 2).sum(axis=1)), empty=0.0))
     limit = speed_limit(ph.gravity, state.dist.box, wall_speed)
+    timer.start()
     while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
                                                        or state.steps < cfg.solver.max_steps):
         if hasattr(case, "wall_velocity"):
@@ -176,7 +181,8 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
         if hasattr(case, "max_step"):
             left = min(left, case.max_step(state.t, cfg))
         dt = time_step(state.ps, state.dist, ph, left)
-        state.ps, rep = step(state.ps, state.dist, ph, dt)
+        timer.lap("other")
+        state.ps, rep = step(state.ps, state.dist, ph, dt, timer)
         state.t += dt
         state.steps += 1
         check_step(rep, state.t, state.steps, limit)
@@ -192,21 +198,25 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
                              state.dist.box)])))
         state.p_iters.append(rep.pressure_iterations)
         state.v_iters.append(rep.viscous_iterations)
+        timer.lap("other")
         if state.steps % 20 == 0:
             state.ps, _ = state.dist.rebalance(state.ps, work(state.ps))
+            timer.lap("migration")
         progress.step(state.t, state.steps, dt, rep.pressure_iterations, rep.viscous_iterations,
                       rep.max_speed, force=state.steps == 1)
         if series.due(state.t):
             snapshot()
         if checkpoints.due(state.t):
             save()
+        timer.lap("output")
+        timer.end_step()
         if hasattr(case, "done") and case.done(state.history, cfg):
             break
     if series.last_step != state.steps:
         snapshot()
     if checkpoints.last_step != state.steps:
         save()
-    summary = summarise(cfg, state, ph, version, series.index, snapshot_s)
+    summary = summarise(cfg, state, ph, version, series.index, snapshot_s, timer)
     if comm.rank == 0:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     progress.say(result_lines(summary, out))
@@ -240,8 +250,10 @@ def orientation_summary(ps: ParticleSet, dist: Distributor) -> dict:
 
 
 def summarise(cfg, state: RunState, ph: Physics, version: str, snapshots: int,
-              snapshot_s: list) -> dict:
-    """The run's summary.json: size and cost, the output, then the case's metrics."""
+              snapshot_s: list, timer: PhaseTimer | None = None) -> dict:
+    """The run's summary.json: size and cost, the output, then the case's metrics;
+    ``phase_wall_s`` holds the wall seconds of each phase of the steps of this run
+    segment (:mod:`parsph.timing`), the mean over the ranks."""
     ps, dist, n_total = state.ps, state.dist, state.n_total
     wall = state.wall_s
     p_iters, v_iters = state.p_iters, state.v_iters
@@ -265,6 +277,10 @@ def summarise(cfg, state: RunState, ph: Physics, version: str, snapshots: int,
         "snapshots": snapshots,
         "spacing_m": cfg.spacing_m,
     }
+    if timer is not None:
+        phases = timer.totals()
+        mean = dist.sum(np.array(list(phases.values()))) / dist.size
+        summary["phase_wall_s"] = dict(zip(phases, mean.tolist()))
     if snapshot_s:
         summary["snapshot_bytes_per_particle"] = snapshot_s[-1][0] / n_total
         summary["snapshot_write_s_median"] = float(np.median([s for _, s in snapshot_s]))
