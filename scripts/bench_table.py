@@ -4,19 +4,79 @@ import platform
 import sys
 
 rows = [json.loads(line) for line in open(sys.argv[1]) if line.strip()]
-cols = [
-    ("particles", "particles", "{:.0e}"), ("ranks", "ranks", "{}"),
-    ("ghosts_total", "ghosts", "{}"),
-    ("migration_after_small_move_s", "migrate s", "{:.4f}"),
-    ("halo_build_s", "halo build s", "{:.4f}"),
-    ("halo_refresh_scalar_s", "refresh 1 s", "{:.2e}"),
-    ("halo_refresh_vector3_s", "refresh 3 s", "{:.2e}"),
-    ("neighbour_search_s", "nbr search s", "{:.3f}"),
-    ("cg_time_per_iteration_s", "CG s/it", "{:.4f}"),
-    ("cg_unknown_iterations_per_s", "CG unknown-it/s", "{:.3e}"),
-]
 print(f"# {platform.node()} {platform.processor() or platform.machine()}, python {platform.python_version()}")
-print("| " + " | ".join(c[1] for c in cols) + " |")
-print("|" + "---|" * len(cols))
-for r in rows:
-    print("| " + " | ".join(fmt.format(r[k]) for k, _, fmt in cols) + " |")
+
+
+def table(cols, rows):
+    print("| " + " | ".join(c[1] for c in cols) + " |")
+    print("|" + "---|" * len(cols))
+    for r in rows:
+        print("| " + " | ".join(fmt(r) if callable(fmt) else fmt.format(r[k]) for k, _, fmt in cols) + " |")
+
+
+decomposition = [r for r in rows if r.get("benchmark", "decomposition") == "decomposition"]
+if decomposition:
+    table([
+        ("particles", "particles", "{:.0e}"), ("ranks", "ranks", "{}"),
+        ("ghosts_total", "ghosts", "{}"),
+        ("migration_after_small_move_s", "migrate s", "{:.4f}"),
+        ("halo_build_s", "halo build s", "{:.4f}"),
+        ("halo_refresh_scalar_s", "refresh 1 s", "{:.2e}"),
+        ("halo_refresh_vector3_s", "refresh 3 s", "{:.2e}"),
+        ("neighbour_search_s", "nbr search s", "{:.3f}"),
+        ("cg_time_per_iteration_s", "CG s/it", "{:.4f}"),
+        ("cg_unknown_iterations_per_s", "CG unknown-it/s", "{:.3e}"),
+    ], decomposition)
+
+slump = [r for r in rows if r.get("benchmark") == "slump"]
+timed = [r for r in slump if not r["label"].startswith("compile")]
+#: short names of the phases, in the order of parsph.timing.PHASES
+SHORT = {"neighbours": "nbr", "surface": "surf", "viscous_assembly": "v-asm", "viscous_solve": "v-CG",
+         "pressure_assembly": "p-asm", "pressure_solve": "p-CG", "corrector": "corr",
+         "migration": "migr", "output": "out", "other": "other"}
+
+
+def shares(r):
+    ph = r["phase_s_per_step"]
+    total = sum(ph.values())
+    return " ".join(f"{SHORT[k]} {100 * v / total:.0f}" for k, v in ph.items() if v / total >= 0.005)
+
+
+def cg(solve):
+    def f(r):
+        c = r["cg"][solve]
+        return f"{c['iterations_per_step_mean']:.1f} / {c['iterations_per_step_max']}"
+    return f
+
+
+if timed:
+    table([
+        ("label", "case", "{}"),
+        ("particles", "particles (mix)", lambda r: f"{r['particles']} ({r['mix_particles']})"),
+        ("ranks", "ranks", "{}"), ("steps", "steps", "{}"),
+        ("wall_per_step_s", "s/step", "{:.3f}"),
+        ("particle_steps_per_s", "particle-steps/s (mix)",
+         lambda r: f"{r['particle_steps_per_s']:.3g} ({r['mix_particle_steps_per_s']:.3g})"),
+        ("cg", "p-CG it/step mean/max", cg("pressure")),
+        ("cg", "v-CG it/step mean/max", cg("viscous")),
+        ("memory_bytes_per_particle", "B/particle (mix)",
+         lambda r: f"{r['memory_bytes_per_particle']:.0f} ({r['memory_bytes_per_mix_particle']:.0f})"),
+        ("phase_s_per_step", "% of the step", shares),
+    ], timed)
+    # strong scaling: the same case on 1 and on more ranks
+    for r in timed:
+        one = [o for o in timed if o["ranks"] == 1 and o["particles"] == r["particles"]
+               and o["label"] == r["label"]]
+        if r["ranks"] > 1 and one:
+            e = one[-1]["wall_per_step_s"] / (r["ranks"] * r["wall_per_step_s"])
+            print(f"strong-scaling efficiency {r['label']} 1 -> {r['ranks']} ranks: {100 * e:.0f}%")
+cold = [r for r in slump if r["label"] == "compile-cold"]
+warm = [r for r in slump if r["label"] == "compile-warm"]
+if cold and warm:
+    print(f"JIT compilation: {cold[-1]['run_s'] - warm[-1]['run_s']:.1f} s (a run of 2 steps: "
+          f"{cold[-1]['run_s']:.1f} s with an empty numba cache, {warm[-1]['run_s']:.1f} s with a warm one; "
+          f"first step {cold[-1]['first_step_s']:.1f} s against {warm[-1]['first_step_s']:.1f} s)")
+loads = [r["load_average_1_5_15"][0] for r in slump]
+if loads:
+    print(f"1-minute load average at the end of the runs: {min(loads):.2f} to {max(loads):.2f} "
+          f"({slump[0]['machine']})")
