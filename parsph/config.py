@@ -342,6 +342,10 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.max_steps", int, 0, "", "most time steps, 0 for no limit", min=0),
     Param("solver.body_force_dt", float, 0.05, "",
           "C of the body-force limit dt <= C sqrt(h / |g|)", min=0.0, max=1.0, min_inclusive=False),
+    Param("solver.preconditioner", str, "two-level", "",
+          "preconditioner of both CG solves: two-level (Jacobi plus a coarse correction on "
+          "cells of 4.5 dx; iteration counts independent of the rank count) or jacobi",
+          choices=("two-level", "jacobi")),
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
     Param("fibres.length_m", float, 0.03, "m", "fibre length L0", min=0.0, min_inclusive=False),
     Param("fibres.diameter_m", float, 0.00055, "m", "fibre diameter d_f", min=0.0, min_inclusive=False),

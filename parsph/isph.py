@@ -39,10 +39,12 @@ import numpy as np
 
 from decomposition import Distributor, ParticleSet
 
+from . import csr
 from . import operators as op
 from .fibres import hold_length
 from .kinds import FIBRE_END, WALL
 from .neighbours import build_neighbours
+from .preconditioner import preconditioner
 from .rheology import apparent_viscosity
 from .timing import PhaseTimer
 
@@ -93,6 +95,7 @@ class Physics:
     laplacian_factor: float = 1.0  # lattice normalisation of the viscous Laplacian
     fibre_length: float = 0.0  # fibre length L0, m
     body_force_dt: float = 0.05  # C of dt <= C sqrt(h/|g|)
+    preconditioner: str = "two-level"  # of both CG solves (parsph.preconditioner)
 
 
 @dataclass
@@ -336,13 +339,15 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
     rhs[unknown] += dt * mass[unknown, None] * g
     rhs += op.known_coupling(off, idx, c, dt, unknown_a, v_a)
     out = np.empty((n, 3))
+    system = csr.compact(off, idx, c, dt, unknown_a)
 
     def matvec(u_all):
-        op.masked_matvec(off, idx, c, dt, diag, unknown_a, u_all, out)
+        csr.matvec3(*system, diag, u_all, out)
         return out.copy()
 
+    precond = preconditioner(ph.preconditioner, dist, system, diag, unknown_a, ps["x"], ph.dx, 2.0 * ph.h, k=3)
     tm.lap("viscous_assembly")
-    res = dist.cg(matvec, rhs, precond=(1.0 / diag)[:, None], x0=x0,
+    res = dist.cg(matvec, rhs, precond=precond, x0=x0,
                   rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
     tm.lap("viscous_solve")
     tm.add_cg("viscous", res)
@@ -375,7 +380,7 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
     robin = free & (w_surf > 0) & (gc_norm * ph.h > 0.5 * FREE_SURFACE_GRADIENT)
     closed = dist.count(int(free.sum())) == 0
     source = op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt)
-    out = np.empty((n, 1))
+    out = np.empty(n)
 
     def solve(unknown, x0):
         unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])
@@ -389,12 +394,17 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
             # make the right-hand side orthogonal to it (Neumann problem)
             rhs = np.where(unknown, rhs - dist.sum(rhs[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
 
-        def matvec(p_all):
-            op.masked_matvec(off, idx, c, 1.0, diag, unknown_a, p_all.reshape(-1, 1), out)
-            return out[:, 0].copy()
+        system = csr.compact(off, idx, c, 1.0, unknown_a)
 
+        def matvec(p_all):
+            csr.matvec(*system, diag, p_all, out)
+            return out.copy()
+
+        # a closed domain's E is singular (the constant): Jacobi
+        precond = preconditioner("jacobi" if closed else ph.preconditioner, dist, system, diag,
+                                 unknown_a, ps["x"], ph.dx, 2.0 * ph.h)
         tm.lap("pressure_assembly")
-        res = dist.cg(matvec, rhs, precond=1.0 / diag, x0=np.where(unknown, x0, 0.0),
+        res = dist.cg(matvec, rhs, precond=precond, x0=np.where(unknown, x0, 0.0),
                       rtol=ph.pressure_rtol, maxiter=ph.cg_maxiter)
         tm.lap("pressure_solve")
         tm.add_cg("pressure", res)

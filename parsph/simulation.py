@@ -46,6 +46,7 @@ def physics_from_config(cfg) -> Physics:
         laplacian_factor=lattice_laplacian_factor(cfg.h_over_dx),
         fibre_length=cfg.fibres.length_m,
         body_force_dt=s.body_force_dt,
+        preconditioner=s.preconditioner,
     )
 
 
