@@ -1,13 +1,16 @@
-r"""The matrix of one CG solve as a compact CSR (numba): the system of
-:func:`parsph.operators.masked_matvec` with its known columns dropped, the scale folded
-into the weights and 32-bit column indices, so that the matvec, the solve's main cost,
-reads 12 bytes per coupling and tests nothing (about 2.3 times faster than
-``masked_matvec``, measured on the slump's pressure system: 6.7 against 15.6 ms for
-2.6 million couplings).
+r"""The matrix of one CG solve as a compact symmetric CSR (numba).
 
-The system is :math:`(A u)_i = d_i u_i - \sum_k a_k u_{j_k}` over the row's couplings,
-with :math:`a = scale\, c_{ij}` for unknown rows i and unknown columns j; a known row
-has no couplings (:math:`(A u)_i = d_i u_i`).
+The system of :func:`parsph.operators.masked_matvec`,
+:math:`(A u)_i = d_i u_i - \sum_j a_{ij} u_j` with :math:`a_{ij} = scale\, c_{ij}` over
+the unknown rows i and unknown columns j (a known row has no couplings), is symmetric
+(:math:`c_{ij} = c_{ji}` bit for bit: the weights of :mod:`parsph.operators` are
+symmetric expressions of the pair). It is stored as its upper half: row i holds its
+couplings to the columns j > i, owned or ghost (the ghosts come after the owned
+particles); the matvec adds each owned-owned coupling to both rows, and a coupling to a
+ghost to the owned row alone (the ghost's row is its owner's). With the scale folded in,
+32-bit column indices and the known columns dropped, a matvec reads about 6 bytes per
+coupling and tests nothing: 2.6 ms against 15.6 ms for ``masked_matvec`` on the slump's
+pressure system (2.6 million couplings, one core).
 """
 from __future__ import annotations
 
@@ -17,14 +20,15 @@ from numba import njit
 
 @njit(cache=True)
 def compact(offsets, indices, weights, scale, unknown):
-    """(offsets, columns int32, scale * weights) of the unknown rows' couplings to
-    unknown columns; a known row is empty."""
+    """(offsets, columns int32, scale * weights) of the couplings of the unknown rows i
+    to the unknown columns j > i; a known row is empty."""
     n = len(offsets) - 1
     count = 0
     for i in range(n):
         if unknown[i]:
             for k in range(offsets[i], offsets[i + 1]):
-                if unknown[indices[k]]:
+                j = indices[k]
+                if j > i and unknown[j]:
                     count += 1
     out_off = np.zeros(n + 1, np.int64)
     out_idx = np.empty(count, np.int32)
@@ -34,7 +38,7 @@ def compact(offsets, indices, weights, scale, unknown):
         if unknown[i]:
             for k in range(offsets[i], offsets[i + 1]):
                 j = indices[k]
-                if unknown[j]:
+                if j > i and unknown[j]:
                     out_idx[m] = j
                     out_w[m] = scale * weights[k]
                     m += 1
@@ -44,13 +48,21 @@ def compact(offsets, indices, weights, scale, unknown):
 
 @njit(cache=True)
 def matvec(offsets, indices, weights, diag, u, out):
-    r"""out_i = diag_i u_i - \sum_k a_k u_{j_k} for a vector ``u`` (owned + ghost entries)."""
+    r"""out_i = diag_i u_i - \sum_j a_ij u_j for the owned rows, from the upper half
+    (module docstring); ``u`` holds the owned entries followed by the ghosts'."""
     n = len(offsets) - 1
     for i in range(n):
+        out[i] = diag[i] * u[i]
+    for i in range(n):
+        ui = u[i]
         acc = 0.0
         for k in range(offsets[i], offsets[i + 1]):
-            acc += weights[k] * u[indices[k]]
-        out[i] = diag[i] * u[i] - acc
+            j = indices[k]
+            w = weights[k]
+            acc += w * u[j]
+            if j < n:
+                out[j] -= w * ui
+        out[i] -= acc
 
 
 @njit(cache=True)
@@ -58,6 +70,14 @@ def matvec3(offsets, indices, weights, diag, u, out):
     r"""The same for three components at once, ``u`` of shape (n_all, 3)."""
     n = len(offsets) - 1
     for i in range(n):
+        d = diag[i]
+        out[i, 0] = d * u[i, 0]
+        out[i, 1] = d * u[i, 1]
+        out[i, 2] = d * u[i, 2]
+    for i in range(n):
+        u0 = u[i, 0]
+        u1 = u[i, 1]
+        u2 = u[i, 2]
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
@@ -67,7 +87,10 @@ def matvec3(offsets, indices, weights, diag, u, out):
             a0 += w * u[j, 0]
             a1 += w * u[j, 1]
             a2 += w * u[j, 2]
-        d = diag[i]
-        out[i, 0] = d * u[i, 0] - a0
-        out[i, 1] = d * u[i, 1] - a1
-        out[i, 2] = d * u[i, 2] - a2
+            if j < n:
+                out[j, 0] -= w * u0
+                out[j, 1] -= w * u1
+                out[j, 2] -= w * u2
+        out[i, 0] -= a0
+        out[i, 1] -= a1
+        out[i, 2] -= a2

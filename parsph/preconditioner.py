@@ -43,16 +43,18 @@ COARSE_MAX = 20000
 @njit(cache=True)
 def coarse_stencil(offsets, indices, weights, diag, agg, cell_ijk, reach):
     r"""E = Z^T A Z for A of :mod:`parsph.csr` (the aggregate ``agg`` is -1 on the known
-    rows and columns), as a stencil:
-    ``out[I, s]`` is E_IJ for the aggregate J at the cell offset s (in
-    [-reach, reach]^3, ordered like a C array) from I. E_IJ sums, over the owned unknown
-    rows i in I and their unknown neighbours j in J, A_ij (A_ii = diag_i,
-    A_ij = -a_ij); the owned rows of every rank sum to the whole. A coupling across
-    a periodic face (J beyond the stencil) is left out of E: E keeps its symmetry and
-    its diagonal dominance, so it stays SPD."""
+    rows and columns), as a stencil: ``out[I, s]`` is E_IJ for the aggregate J at the
+    cell offset s (in [-reach, reach]^3, ordered like a C array) from I. E_IJ sums, over
+    the owned unknown rows i in I and their unknown neighbours j in J, A_ij
+    (A_ii = diag_i, A_ij = -a_ij): an owned-owned coupling of the upper half counts for
+    both rows, a coupling to a ghost for the owned row (the ghost's row is summed by its
+    owner), so the ranks' sums add up to the whole. A coupling across a periodic face
+    (J beyond the stencil) is left out of E: E keeps its symmetry and its diagonal
+    dominance, so it stays SPD."""
     width = 2 * reach + 1
     out = np.zeros((cell_ijk.shape[0], width ** 3))
     centre = (reach * width + reach) * width + reach
+    last = width - 1
     n = len(offsets) - 1
     for i in range(n):
         a = agg[i]
@@ -60,15 +62,18 @@ def coarse_stencil(offsets, indices, weights, diag, agg, cell_ijk, reach):
             continue
         out[a, centre] += diag[i]
         for k in range(offsets[i], offsets[i + 1]):
-            b = agg[indices[k]]
+            j = indices[k]
+            b = agg[j]
             if b < 0:
                 continue
             d0 = cell_ijk[b, 0] - cell_ijk[a, 0] + reach
             d1 = cell_ijk[b, 1] - cell_ijk[a, 1] + reach
             d2 = cell_ijk[b, 2] - cell_ijk[a, 2] + reach
-            if d0 < 0 or d0 >= width or d1 < 0 or d1 >= width or d2 < 0 or d2 >= width:
+            if d0 < 0 or d0 > last or d1 < 0 or d1 > last or d2 < 0 or d2 > last:
                 continue
             out[a, (d0 * width + d1) * width + d2] -= weights[k]
+            if j < n:
+                out[b, ((last - d0) * width + last - d1) * width + last - d2] -= weights[k]
     return out
 
 
