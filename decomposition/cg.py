@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from mpi4py import MPI
 
-from .reduce import global_dot
+from .reduce import global_sum
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,10 @@ def cg(
         ``refresh(x_owned) -> x_ghosts``, the halo exchange; ``None`` when there are no
         ghosts (one rank, no periodic images).
     precond
-        the inverse of a preconditioner: a callable on owned vectors, or an array of
-        the same shape as ``b`` to multiply by (Jacobi: ``1 / diag(A)``).
+        the inverse of a preconditioner: a callable on owned vectors, an array of the
+        same shape as ``b`` to multiply by (Jacobi: ``1 / diag(A)``), or an object with
+        a method ``fused(r) -> (z, r.r, r.z)`` that returns the global inner products
+        with the preconditioned residual z from the reduction it makes itself.
     x0
         the starting guess (warm start), default zero.
     rtol, atol
@@ -65,6 +67,8 @@ def cg(
     The standard PCG recurrence (Hestenes & Stiefel 1952; Saad, *Iterative Methods for
     Sparse Linear Systems*, 2nd ed., Alg. 9.1). Every inner product is a global
     reduction: every rank sees the same alpha and beta and the same stopping decision.
+    An iteration makes two reductions: p.q, then r.r and r.z together (z is formed
+    before the convergence test), each a latency on many ranks or a loaded machine.
     """
     b = np.asarray(b, dtype=np.float64)
     clock = time.perf_counter
@@ -79,15 +83,18 @@ def cg(
         seconds["matvec"] += clock() - t1
         return out
 
-    def dot(a, c):
+    def dots(*pairs):
         t0 = clock()
-        out = global_dot(comm, a, c)
+        local = np.array([float(np.vdot(a.ravel(), c.ravel())) if a.size else 0.0 for a, c in pairs])
+        out = global_sum(comm, local)
         seconds["reduce"] += clock() - t0
         return out
 
     if precond is None:
         def apply_m(r):
             return r
+    elif hasattr(precond, "fused"):
+        apply_m = None
     elif callable(precond):
         apply_m = precond
     else:
@@ -97,39 +104,44 @@ def cg(
             return minv * r
 
     def psolve(r):
+        """(z, r.r, r.z) with one reduction."""
+        if apply_m is None:
+            t0 = clock()
+            z, rr, rz = precond.fused(r)
+            seconds["precond"] += clock() - t0
+            return z, rr, rz
         t0 = clock()
-        out = apply_m(r)
+        z = apply_m(r)
         seconds["precond"] += clock() - t0
-        return out
+        rr, rz = dots((r, r), (r, z))
+        return z, rr, rz
 
     x = np.zeros_like(b) if x0 is None else np.array(x0, dtype=np.float64, copy=True).reshape(b.shape)
-    bnorm = np.sqrt(dot(b, b))
+    bnorm = np.sqrt(dots((b, b))[0])
     target = max(rtol * bnorm, atol)
     if bnorm == 0.0:
         return CGResult(np.zeros_like(b), 0, 0.0, True, seconds)
     r = b - apply(x) if x0 is not None else b.copy()
-    rnorm = np.sqrt(dot(r, r))
+    z, rr, rz = psolve(r)
+    rnorm = np.sqrt(rr)
     if rnorm <= target:
         return CGResult(x, 0, rnorm / bnorm, True, seconds)
-    z = psolve(r)
     p = z.copy()
-    rz = dot(r, z)
     it = 0
     while it < maxiter:
         it += 1
         q = apply(p)
-        pq = dot(p, q)
+        pq = dots((p, q))[0]
         if pq <= 0.0:
             # A not positive definite along p (or p = 0): report what we have.
             break
         alpha = rz / pq
         x += alpha * p
         r -= alpha * q
-        rnorm = np.sqrt(dot(r, r))
+        z, rr, rz_new = psolve(r)
+        rnorm = np.sqrt(rr)
         if rnorm <= target:
             return CGResult(x, it, rnorm / bnorm, True, seconds)
-        z = psolve(r)
-        rz_new = dot(r, z)
         p *= rz_new / rz
         p += z
         rz = rz_new

@@ -78,14 +78,19 @@ def coarse_stencil(offsets, indices, weights, diag, agg, cell_ijk, reach):
 
 
 @njit(cache=True)
-def restrict(agg, r, nc):
-    """(Z^T r)_I = sum_{i in I} r_i, shape (nc, k) for r of shape (n, k)."""
-    out = np.zeros((nc, r.shape[1]))
+def restrict_and_dots(agg, dinv, r, nc):
+    """[r.r, r.D^{-1}r, (Z^T r) flattened]: the owned rank's share of what one
+    application of the preconditioner sums over the ranks."""
+    k = r.shape[1]
+    out = np.zeros(2 + nc * k)
     for i in range(r.shape[0]):
         a = agg[i]
-        if a >= 0:
-            for c in range(r.shape[1]):
-                out[a, c] += r[i, c]
+        for c in range(k):
+            v = r[i, c]
+            out[0] += v * v
+            out[1] += dinv[i] * v * v
+            if a >= 0:
+                out[2 + a * k + c] += v
     return out
 
 
@@ -169,10 +174,24 @@ def preconditioner(kind, dist, system, diag, unknown_a, x, dx, reach_m, k=None):
     # E is SPD: no pivoting, a symmetric fill-reducing order
     lu = scipy.sparse.linalg.splu(e, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                   options={"SymmetricMode": True})
+    return TwoLevel(dist, dinv, agg, nc, lu)
 
-    def apply(r):
+
+class TwoLevel:
+    """M^{-1} r = D^{-1} r + Z E^{-1} Z^T r (module docstring), with E factored."""
+
+    def __init__(self, dist, dinv, agg, nc, lu):
+        self.dist, self.dinv, self.agg, self.nc, self.lu = dist, dinv, agg, nc, lu
+
+    def fused(self, r):
+        """(M^{-1} r, r.r, r.M^{-1}r) with one sum over the ranks, which carries Z^T r
+        and the two products' shares: r.M^{-1}r = r.D^{-1}r + (Z^T r).E^{-1}(Z^T r)."""
         r2 = r[:, None] if r.ndim == 1 else r
-        y = lu.solve(dist.sum(restrict(agg, r2, nc)))
-        return jacobi_plus_prolong(dinv, r2, agg, y.reshape(nc, -1)).reshape(r.shape)
+        g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc))
+        rc = g[2:].reshape(self.nc, r2.shape[1])
+        y = self.lu.solve(rc).reshape(rc.shape)
+        z = jacobi_plus_prolong(self.dinv, r2, self.agg, y).reshape(r.shape)
+        return z, float(g[0]), float(g[1] + np.vdot(rc, y))
 
-    return apply
+    def __call__(self, r):
+        return self.fused(r)[0]
