@@ -162,8 +162,8 @@ def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float)
     return min(dt, remaining)
 
 
-#: a dense grid of more cells than this (8 MB summed over the ranks every step) is not
-#: worth building to find the idle walls: then every wall takes part
+#: most cells of the dense grid that finds the idle walls (8 MB summed over the ranks
+#: every step); beyond, its cells grow
 ACTIVE_GRID_MAX = 1_000_000
 
 
@@ -171,14 +171,18 @@ def active_particles(ps: ParticleSet, dist: Distributor, reach: float) -> np.nda
     """Which owned particles take part in a step: every non-wall particle, and the wall
     particles within about ``reach`` of a non-wall particle on any rank. A wall far from
     the mix (most of a slump test's base plate, early on) has no effect on it and would
-    only cost time. The test is on a grid of cells of size ``reach`` over the box: a wall
-    is active when its cell or one of the 26 around it holds a non-wall particle (so
-    every wall within ``reach`` is, and some up to 2 ``reach`` away)."""
+    only cost time. The test is on a grid of cells of size ``reach`` over the box (larger
+    if that grid would have more than ACTIVE_GRID_MAX cells): a wall is active when its
+    cell or one of the 26 around it holds a non-wall particle (so every wall within
+    ``reach`` is, and some up to two cells away)."""
     wall = ps["kind"] == WALL
     box = dist.box
     lo, hi = np.asarray(box.lo, float), np.asarray(box.hi, float)
     shape = np.maximum(np.ceil((hi - lo) / reach).astype(np.int64), 1)
-    if np.prod(shape) > ACTIVE_GRID_MAX or dist.count(int(wall.sum())) == 0:
+    while np.prod(shape) > ACTIVE_GRID_MAX:
+        reach *= 1.25
+        shape = np.maximum(np.ceil((hi - lo) / reach).astype(np.int64), 1)
+    if dist.count(int(wall.sum())) == 0:
         return np.ones(len(ps), bool)
 
     def cell_of(x):

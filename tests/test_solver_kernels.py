@@ -1,0 +1,147 @@
+"""The CG solve's machinery, on one rank, against direct references: the symmetric CSR
+matvec against masked_matvec, the two-level preconditioner against its definition
+(SPD, E = Z^T A Z), CG with it against a direct solve, and the phase timer."""
+import numpy as np
+import pytest
+import scipy.sparse
+import scipy.sparse.linalg
+from mpi4py import MPI
+
+from decomposition import Box, Distributor, cg
+from parsph import csr
+from parsph import operators as op
+from parsph import preconditioner as pc
+from parsph.geometry import lattice
+from parsph.neighbours import build_neighbours
+from parsph.timing import PhaseTimer
+
+DX = 0.1
+H = 1.3 * DX
+
+
+@pytest.fixture(scope="module")
+def system():
+    """A pressure-like system on a jittered lattice: 8 x 8 x 10 owned points, the last
+    two layers ghosts (columns only), a tenth of the rows known."""
+    rng = np.random.default_rng(3)
+    x = lattice((0, 0, 0), (0.8, 0.8, 1.0), DX) + rng.normal(scale=0.05 * DX, size=(640, 3))
+    order = np.argsort(x[:, 2], kind="stable")
+    x = np.ascontiguousarray(x[order])
+    n = 512                                     # z < 0.8: owned; above: ghosts
+    off, idx, _ = build_neighbours(x, 2 * H, n)
+    vol = np.full(len(x), DX ** 3)
+    c = op.laplacian_weights(off, idx, x, vol, 1.0 / rng.uniform(1000, 2000, len(x)), H, True)
+    unknown_a = rng.random(len(x)) > 0.1
+    base = np.where(unknown_a[:n], rng.uniform(0, 1e-9, n), 1.0)
+    diag = op.assemble_diagonal(off, c, 1.0, base, unknown_a[:n])
+    return x, n, off, idx, c, diag, unknown_a
+
+
+def dense(off, idx, c, diag, unknown_a, n):
+    """The owned rows of masked_matvec's matrix, columns over owned + ghost."""
+    a = np.zeros((n, len(unknown_a)))
+    for i in range(n):
+        a[i, i] = diag[i]
+        if unknown_a[i]:
+            for k in range(off[i], off[i + 1]):
+                if unknown_a[idx[k]]:
+                    a[i, idx[k]] -= c[k]
+    return a
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.37])
+def test_symmetric_csr_matvec_equals_masked_matvec(system, scale):
+    x, n, off, idx, c, diag, unknown_a = system
+    rng = np.random.default_rng(0)
+    sys_ = csr.compact(off, idx, c, scale, unknown_a)
+    # the upper half: a third to a half of the couplings (those to ghosts stay whole)
+    assert 0.3 * len(idx) < len(sys_[1]) < 0.6 * len(idx)
+    u3 = rng.normal(size=(len(x), 3))
+    want3 = np.empty((n, 3))
+    op.masked_matvec(off, idx, c, scale, diag, unknown_a, u3, want3)
+    got3 = np.empty((n, 3))
+    csr.matvec3(*sys_, diag, u3, got3)
+    assert np.allclose(got3, want3, rtol=1e-13, atol=1e-13 * np.abs(want3).max())
+    got1 = np.empty(n)
+    csr.matvec(*sys_, diag, u3[:, 1].copy(), got1)
+    assert np.allclose(got1, want3[:, 1], rtol=1e-13, atol=1e-13 * np.abs(want3).max())
+
+
+def one_rank(x):
+    return Distributor(Box(x.min(axis=0) - 1, x.max(axis=0) + 1), comm=MPI.COMM_WORLD)
+
+
+def test_two_level_preconditioner_is_spd_and_galerkin(system):
+    """On the owned block alone (no ghosts): E from the stencil equals Z^T A Z, and
+    M^{-1} = D^{-1} + Z E^{-1} Z^T, applied to the unit vectors, is symmetric positive
+    definite."""
+    x, n, off, idx, c, diag, unknown_a = system
+    xo = x[:n]
+    off_o, idx_o, _ = build_neighbours(np.ascontiguousarray(xo), 2 * H, n)
+    c_o = op.laplacian_weights(off_o, idx_o, xo, np.full(n, DX ** 3), np.ones(n), H, True)
+    unknown = unknown_a[:n]
+    diag_o = op.assemble_diagonal(off_o, c_o, 1.0, np.where(unknown, 1e-9, 1.0), unknown)
+    sys_ = csr.compact(off_o, idx_o, c_o, 1.0, unknown)
+    dist = one_rank(xo)
+    m = pc.preconditioner("two-level", dist, sys_, diag_o, unknown, xo, DX, 2 * H)
+    agg, cell_ijk, number, shape, cell = pc.aggregates(xo, unknown, dist, DX)
+    nc = len(cell_ijk)
+    assert 5 < nc < n // 10 and np.all(agg[~unknown] == -1) and np.all(agg[unknown] >= 0)
+    a = dense(off_o, idx_o, c_o, diag_o, unknown, n)
+    z = np.zeros((n, nc))
+    z[np.flatnonzero(unknown), agg[unknown]] = 1.0
+    reach = int(np.ceil(2 * H / cell * (1 + 1e-9)))
+    e = pc.coarse_operator(pc.coarse_stencil(*sys_, diag_o, agg, cell_ijk, reach), cell_ijk, number,
+                           shape, reach).toarray()
+    assert np.allclose(e, z.T @ a @ z, rtol=1e-12, atol=1e-12 * np.abs(e).max())
+    minv = np.stack([m(col) for col in np.eye(n)], axis=1)
+    assert np.allclose(minv, minv.T, rtol=1e-10, atol=1e-12 * np.abs(minv).max())
+    assert np.linalg.eigvalsh(0.5 * (minv + minv.T)).min() > 0
+    # the fused form: the same z and the global products r.r, r.z
+    r = np.random.default_rng(1).normal(size=n)
+    zf, rr, rz = m.fused(r)
+    assert np.allclose(zf, minv @ r) and np.isclose(rr, r @ r) and np.isclose(rz, r @ (minv @ r))
+
+
+def test_cg_two_level_against_direct_solve(system):
+    """A Poisson problem (p = 0 on a layer of known rows at the top): CG with the
+    two-level preconditioner and with Jacobi give the direct solution; the two-level
+    one in fewer iterations."""
+    x, n, off, idx, c, diag, unknown_a = system
+    xo = np.ascontiguousarray(x[:n])
+    off_o, idx_o, _ = build_neighbours(xo, 2 * H, n)
+    c_o = op.laplacian_weights(off_o, idx_o, xo, np.full(n, DX ** 3), np.ones(n), H, True)
+    unknown = xo[:, 2] < 0.65
+    diag_o = op.assemble_diagonal(off_o, c_o, 1.0, np.where(unknown, 0.0, 1.0), unknown)
+    sys_ = csr.compact(off_o, idx_o, c_o, 1.0, unknown)
+    b = np.where(unknown, np.sin(7 * xo[:, 0]) + xo[:, 1], 0.0)
+    exact = scipy.sparse.linalg.spsolve(scipy.sparse.csr_matrix(dense(off_o, idx_o, c_o, diag_o, unknown, n)), b)
+    out = np.empty(n)
+
+    def matvec(v):
+        csr.matvec(*sys_, diag_o, v, out)
+        return out.copy()
+
+    dist = one_rank(xo)
+    runs = {kind: cg(MPI.COMM_WORLD, matvec, b, rtol=1e-12, maxiter=2000,
+                     precond=pc.preconditioner(kind, dist, sys_, diag_o, unknown, xo, DX, 2 * H))
+            for kind in pc.PRECONDITIONERS}
+    for kind, res in runs.items():
+        assert res.converged, kind
+        assert np.allclose(res.x, exact, rtol=1e-9, atol=1e-10 * np.abs(exact).max()), kind
+        assert set(res.seconds) == {"matvec", "refresh", "reduce", "precond"}
+    assert runs["two-level"].iterations < runs["jacobi"].iterations
+
+
+def test_phase_timer_laps_and_steps():
+    t = PhaseTimer(keep_steps=True)
+    t.start()
+    t.lap("neighbours")
+    t.add("pressure_solve", 2.0)
+    t.count("pressure_iterations", 7)
+    t.end_step()
+    t.add("pressure_solve", 1.0)
+    t.end_step()
+    assert t.totals()["pressure_solve"] == 3.0 and t.totals()["neighbours"] >= 0.0
+    assert [s["seconds"]["pressure_solve"] for s in t.steps] == [2.0, 1.0]
+    assert t.steps[0]["counts"] == {"pressure_iterations": 7} and t.steps[1]["counts"] == {}
