@@ -55,7 +55,9 @@ def cg(
         the inverse of a preconditioner: a callable on owned vectors, an array of the
         same shape as ``b`` to multiply by (Jacobi: ``1 / diag(A)``), or an object with
         a method ``fused(r) -> (z, r.r, r.z)`` that returns the global inner products
-        with the preconditioned residual z from the reduction it makes itself.
+        with the preconditioned residual z from the reduction it makes itself, and
+        optionally ``start(x, r) -> (x, r)``, which moves the start and its residual
+        before the first iteration (a deflation preconditioner's coarse correction).
     x0
         the starting guess (warm start), default zero.
     rtol, atol
@@ -122,6 +124,10 @@ def cg(
     if bnorm == 0.0:
         return CGResult(np.zeros_like(b), 0, 0.0, True, seconds)
     r = b - apply(x) if x0 is not None else b.copy()
+    if hasattr(precond, "start"):
+        t0 = clock()
+        x, r = precond.start(x, r)
+        seconds["precond"] += clock() - t0
     z, rr, rz = psolve(r)
     rnorm = np.sqrt(rr)
     if rnorm <= target:

@@ -1,24 +1,33 @@
-r"""Preconditioners for the CG solves of the step (the systems of
-:func:`parsph.operators.masked_matvec`).
+r"""Preconditioners for the CG solves of the step (the systems of :mod:`parsph.csr`).
 
 ``jacobi``: :math:`M^{-1} = D^{-1}`.
 
-``two-level``: the additive coarse-grid correction
-:math:`M^{-1} = D^{-1} + Z E^{-1} Z^T`, :math:`E = Z^T A Z` (the "AD" preconditioner of
-Tang, Nabben, Vuik & Erlangga 2009, J. Sci. Comput. 39:340; Nicolaides 1987 for the
-piecewise-constant coarse space). Z is the indicator of aggregates: the unknowns in one
-cell of a grid of edge ``COARSE_CELL_DX`` spacings. Jacobi damps the error that varies
-from particle to particle; the coarse solve removes the error that is smooth over many
-cells, which Jacobi-CG needs about one iteration per particle across the domain to
-remove. Both terms are SPD / PSD, so M is SPD and plain CG applies. The grid is fixed in
+``two-level``: Jacobi with a coarse space, the deflation preconditioner "A-DEF2" of
+Tang, Nabben, Vuik & Erlangga (2009, J. Sci. Comput. 39:340),
+:math:`M^{-1} = (I - Q A) D^{-1} + Q`, :math:`Q = Z E^{-1} Z^T`, :math:`E = Z^T A Z`, with
+the piecewise-constant coarse space of Nicolaides (1987): Z is the indicator of
+aggregates, the unknowns in one cell of a grid of edge ``COARSE_CELL_DX`` spacings.
+Jacobi damps the error that varies from particle to particle; the coarse solve removes
+the error that is smooth over many cells, which Jacobi-CG needs about one iteration per
+particle across the domain to remove. The CG start is corrected to
+:math:`x_0 + Q r_0` (so that :math:`Z^T r_0 = 0`), with which A-DEF2 gives the iterates of
+the symmetric balancing preconditioner (BNN) at the cost of one coarse solve per
+iteration. Where a coupling runs across a periodic face (beyond the stencil of cells
+the coarse matrix is stored on, below) it is left out of E and the additive form
+:math:`M^{-1} = D^{-1} + Q` ("AD", SPD whatever E) is used instead. The grid is fixed in
 space (not in the slabs) and E is summed over all ranks and factored on every rank, so
 the preconditioner, and the CG iteration count, do not depend on the rank count.
 
-Costs: setting up assembles E in one pass over the matrix, as a stencil over the cells
-around each aggregate, sums it over the ranks (nc x 27 numbers when the cells are at
-least a kernel support wide) and factors it (sparse LU, which for an SPD matrix in a
-symmetric order is a Cholesky); each application adds one sum of nc (x k) numbers over
-the ranks and two sparse triangular solves, both small against the matvec.
+Measured on the slump (23,656 mix particles, a pressure system of step 5 solved to
+1e-8): Jacobi 163 iterations, AD 38, A-DEF2 24; the viscous system 54, 22, 14.
+
+Costs: setting up builds AZ (the rows of A summed over each aggregate, about 8 per row)
+in one pass over the matrix, sums E = Z^T A Z over the ranks as a stencil over the
+cells around each aggregate (nc x 27 numbers when the cells are at least a kernel
+support wide) and factors it (sparse LU, which for an SPD matrix in a symmetric order is
+a Cholesky). Each application makes one sum over the ranks (of Z^T r, (AZ)^T D^{-1} r
+and the two inner products CG needs, so it costs no reduction of its own), one pass
+over AZ and two sparse triangular solves, about half a matvec in all.
 """
 from __future__ import annotations
 
@@ -41,26 +50,27 @@ COARSE_MAX = 20000
 
 
 @njit(cache=True)
-def coarse_stencil(offsets, indices, weights, diag, agg, cell_ijk, reach):
-    r"""E = Z^T A Z for A of :mod:`parsph.csr` (the aggregate ``agg`` is -1 on the known
-    rows and columns), as a stencil: ``out[I, s]`` is E_IJ for the aggregate J at the
-    cell offset s (in [-reach, reach]^3, ordered like a C array) from I. E_IJ sums, over
-    the owned unknown rows i in I and their unknown neighbours j in J, A_ij
-    (A_ii = diag_i, A_ij = -a_ij): an owned-owned coupling of the upper half counts for
-    both rows, a coupling to a ghost for the owned row (the ghost's row is summed by its
-    owner), so the ranks' sums add up to the whole. A coupling across a periodic face
-    (J beyond the stencil) is left out of E: E keeps its symmetry and its diagonal
-    dominance, so it stays SPD."""
+def coarse_rows(offsets, indices, weights, diag, agg, cell_ijk, reach):
+    r"""AZ and E = Z^T A Z for A of :mod:`parsph.csr` (``agg`` is -1 on the known rows
+    and columns), as stencils: ``az[i, s]`` is (AZ)_iJ and ``e[I, s]`` is E_IJ for the
+    aggregate J at the cell offset s (in [-reach, reach]^3, ordered like a C array) from
+    the aggregate of i, or I. An owned-owned coupling of the upper half counts for both
+    rows, a coupling to a ghost for the owned row (the ghost's row is summed by its
+    owner), so the ranks' E add up to the whole. Also returns the number of couplings
+    beyond the stencil (across a periodic face), which are left out."""
     width = 2 * reach + 1
-    out = np.zeros((cell_ijk.shape[0], width ** 3))
-    centre = (reach * width + reach) * width + reach
     last = width - 1
     n = len(offsets) - 1
+    az = np.zeros((n, width ** 3))
+    e = np.zeros((cell_ijk.shape[0], width ** 3))
+    centre = (reach * width + reach) * width + reach
+    dropped = 0
     for i in range(n):
         a = agg[i]
         if a < 0:
             continue
-        out[a, centre] += diag[i]
+        az[i, centre] += diag[i]
+        e[a, centre] += diag[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             b = agg[j]
@@ -70,19 +80,51 @@ def coarse_stencil(offsets, indices, weights, diag, agg, cell_ijk, reach):
             d1 = cell_ijk[b, 1] - cell_ijk[a, 1] + reach
             d2 = cell_ijk[b, 2] - cell_ijk[a, 2] + reach
             if d0 < 0 or d0 > last or d1 < 0 or d1 > last or d2 < 0 or d2 > last:
+                dropped += 1
                 continue
-            out[a, (d0 * width + d1) * width + d2] -= weights[k]
+            s = (d0 * width + d1) * width + d2
+            w = weights[k]
+            az[i, s] -= w
+            e[a, s] -= w
             if j < n:
-                out[b, ((last - d0) * width + last - d1) * width + last - d2] -= weights[k]
-    return out
+                m = ((last - d0) * width + last - d1) * width + last - d2
+                az[j, m] -= w
+                e[b, m] -= w
+    return az, e, dropped
 
 
 @njit(cache=True)
-def restrict_and_dots(agg, dinv, r, nc):
-    """[r.r, r.D^{-1}r, (Z^T r) flattened]: the owned rank's share of what one
-    application of the preconditioner sums over the ranks."""
+def compress_rows(az, agg, neighbour):
+    """AZ as a CSR over the coarse unknowns (offsets, columns int32, values) from its
+    stencil; ``neighbour[I, s]`` is the aggregate at the offset s from I."""
+    n, width = az.shape
+    count = 0
+    for i in range(n):
+        for s in range(width):
+            if az[i, s] != 0.0:
+                count += 1
+    off = np.zeros(n + 1, np.int64)
+    col = np.empty(count, np.int32)
+    val = np.empty(count)
+    m = 0
+    for i in range(n):
+        a = agg[i]
+        for s in range(width):
+            if az[i, s] != 0.0:
+                col[m] = neighbour[a, s]
+                val[m] = az[i, s]
+                m += 1
+        off[i + 1] = m
+    return off, col, val
+
+
+@njit(cache=True)
+def restrict_and_dots(agg, dinv, r, nc, az_off, az_col, az_val, deflate):
+    """This rank's share of what one application sums over the ranks:
+    [r.r, r.D^{-1}r, Z^T r, and with ``deflate`` (AZ)^T D^{-1} r], flattened."""
     k = r.shape[1]
-    out = np.zeros(2 + nc * k)
+    out = np.zeros(2 + (2 if deflate else 1) * nc * k)
+    t0 = 2 + nc * k
     for i in range(r.shape[0]):
         a = agg[i]
         for c in range(k):
@@ -91,6 +133,10 @@ def restrict_and_dots(agg, dinv, r, nc):
             out[1] += dinv[i] * v * v
             if a >= 0:
                 out[2 + a * k + c] += v
+        if deflate:
+            for q in range(az_off[i], az_off[i + 1]):
+                for c in range(k):
+                    out[t0 + az_col[q] * k + c] += az_val[q] * dinv[i] * r[i, c]
     return out
 
 
@@ -105,6 +151,20 @@ def jacobi_plus_prolong(dinv, r, agg, y):
             if a >= 0:
                 out[i, c] += y[a, c]
     return out
+
+
+@njit(cache=True)
+def coarse_start(x, r, agg, az_off, az_col, az_val, u):
+    """x += Z u, r -= (AZ) u: the CG start moved by the coarse correction u."""
+    for i in range(x.shape[0]):
+        a = agg[i]
+        for c in range(x.shape[1]):
+            if a >= 0:
+                x[i, c] += u[a, c]
+            acc = 0.0
+            for q in range(az_off[i], az_off[i + 1]):
+                acc += az_val[q] * u[az_col[q], c]
+            r[i, c] -= acc
 
 
 def aggregates(x, unknown, dist, dx, cell_dx=COARSE_CELL_DX, most=COARSE_MAX):
@@ -135,25 +195,35 @@ def aggregates(x, unknown, dist, dx, cell_dx=COARSE_CELL_DX, most=COARSE_MAX):
     return agg, cell_ijk, number, tuple(int(s) for s in shape), cell
 
 
-def coarse_operator(stencil, cell_ijk, number, shape, reach):
-    """E as a scipy CSC matrix from its stencil (:func:`coarse_stencil`)."""
+def stencil_offsets(reach):
+    """The cell offsets of the stencil slots, (width^3, 3), ordered like a C array."""
     width = 2 * reach + 1
-    off = np.stack(np.unravel_index(np.arange(width ** 3), (width,) * 3), axis=1) - reach
+    return np.stack(np.unravel_index(np.arange(width ** 3), (width,) * 3), axis=1) - reach
+
+
+def neighbour_table(cell_ijk, number, shape, reach):
+    """neighbour[I, s]: the aggregate at the cell offset s from I (-1: none)."""
+    to = cell_ijk[:, None, :] + stencil_offsets(reach)[None, :, :]
+    inside = np.all((to >= 0) & (to < np.asarray(shape)), axis=2)
+    flat = np.ravel_multi_index(np.where(inside[..., None], to, 0).reshape(-1, 3).T, shape)
+    return np.where(inside, number[flat].reshape(inside.shape), -1)
+
+
+def coarse_operator(stencil, neighbour):
+    """E as a scipy CSC matrix from its stencil (:func:`coarse_rows`)."""
     rows, slots = np.nonzero(stencil)
-    to = cell_ijk[rows] + off[slots]
-    cols = number[np.ravel_multi_index(to.T, shape)]
-    nc = len(cell_ijk)
-    return scipy.sparse.csc_matrix((stencil[rows, slots], (rows, cols)), shape=(nc, nc))
+    nc = len(stencil)
+    return scipy.sparse.csc_matrix((stencil[rows, slots], (rows, neighbour[rows, slots])), shape=(nc, nc))
 
 
 def preconditioner(kind, dist, system, diag, unknown_a, x, dx, reach_m, k=None):
     """The inverse preconditioner for :func:`decomposition.cg.cg` of the system
     ``(offsets, indices, weights)`` of :func:`parsph.csr.compact` with the diagonal
     ``diag`` and the unknowns ``unknown_a`` (owned + ghosts): an array (Jacobi) or a
-    callable on owned vectors (``two-level``, module docstring). ``x`` are
-    the owned positions, ``reach_m`` the longest coupling (the kernel support), ``k`` the
-    trailing size of the unknown vectors (None: 1-D). Not for a singular system (a
-    closed domain, whose pressure is fixed only up to a constant): E is singular too."""
+    :class:`TwoLevel` (module docstring). ``x`` are the owned positions, ``reach_m`` the
+    longest coupling (the kernel support), ``k`` the trailing size of the unknown vectors
+    (None: 1-D). Not for a singular system (a closed domain, whose pressure is fixed only
+    up to a constant): E is singular too."""
     dinv = 1.0 / diag
     jacobi = dinv if k is None else dinv[:, None]
     if kind == "jacobi":
@@ -169,29 +239,48 @@ def preconditioner(kind, dist, system, diag, unknown_a, x, dx, reach_m, k=None):
     agg_a = np.concatenate([agg, dist.refresh(agg)]) if dist.halo is not None else agg
     # a neighbour within reach_m lies at most this many cells away along each axis
     reach = int(np.ceil(reach_m / cell * (1 + 1e-9)))
-    stencil = coarse_stencil(*system, diag, agg_a, cell_ijk, reach)
-    e = coarse_operator(dist.sum(stencil.ravel()).reshape(stencil.shape), cell_ijk, number, shape, reach)
+    az, e, dropped = coarse_rows(*system, diag, agg_a, cell_ijk, reach)
+    neighbour = neighbour_table(cell_ijk, number, shape, reach)
+    e = coarse_operator(dist.sum(e.ravel()).reshape(e.shape), neighbour)
     # E is SPD: no pivoting, a symmetric fill-reducing order
     lu = scipy.sparse.linalg.splu(e, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                   options={"SymmetricMode": True})
-    return TwoLevel(dist, dinv, agg, nc, lu)
+    deflate = dist.count(dropped) == 0
+    return TwoLevel(dist, dinv, agg, nc, lu, compress_rows(az, agg, neighbour), deflate)
 
 
 class TwoLevel:
-    """M^{-1} r = D^{-1} r + Z E^{-1} Z^T r (module docstring), with E factored."""
+    """The two-level preconditioner (module docstring) with E factored: A-DEF2 with
+    ``deflate`` (and then the CG start is corrected, :meth:`start`), else AD."""
 
-    def __init__(self, dist, dinv, agg, nc, lu):
+    def __init__(self, dist, dinv, agg, nc, lu, az, deflate):
         self.dist, self.dinv, self.agg, self.nc, self.lu = dist, dinv, agg, nc, lu
+        self.az, self.deflate = az, deflate
 
     def fused(self, r):
-        """(M^{-1} r, r.r, r.M^{-1}r) with one sum over the ranks, which carries Z^T r
-        and the two products' shares: r.M^{-1}r = r.D^{-1}r + (Z^T r).E^{-1}(Z^T r)."""
+        """(M^{-1} r, r.r, r.M^{-1}r) with one sum over the ranks. With y = D^{-1} r,
+        s = Z^T r, t = (AZ)^T y and u = E^{-1}(s - t): M^{-1} r = y + Z u and
+        r.M^{-1}r = r.y + s.u (AD: t = 0)."""
         r2 = r[:, None] if r.ndim == 1 else r
-        g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc))
-        rc = g[2:].reshape(self.nc, r2.shape[1])
-        y = self.lu.solve(rc).reshape(rc.shape)
-        z = jacobi_plus_prolong(self.dinv, r2, self.agg, y).reshape(r.shape)
-        return z, float(g[0]), float(g[1] + np.vdot(rc, y))
+        k = r2.shape[1]
+        g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc, *self.az, self.deflate))
+        s = g[2:2 + self.nc * k].reshape(self.nc, k)
+        rhs = s - g[2 + self.nc * k:].reshape(self.nc, k) if self.deflate else s
+        u = self.lu.solve(rhs).reshape(rhs.shape)
+        z = jacobi_plus_prolong(self.dinv, r2, self.agg, u).reshape(r.shape)
+        return z, float(g[0]), float(g[1] + np.vdot(s, u))
+
+    def start(self, x, r):
+        """The CG start x + Q r and its residual r - AZ E^{-1} Z^T r (A-DEF2 only: AD
+        starts where it is given)."""
+        if not self.deflate:
+            return x, r
+        x2, r2 = (x[:, None], r[:, None]) if r.ndim == 1 else (x, r)
+        zero = np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0)
+        g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc, *zero, False))
+        u = self.lu.solve(g[2:].reshape(self.nc, r2.shape[1])).reshape(self.nc, r2.shape[1])
+        coarse_start(x2, r2, self.agg, *self.az, u)
+        return x, r
 
     def __call__(self, r):
         return self.fused(r)[0]

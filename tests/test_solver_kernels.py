@@ -71,10 +71,11 @@ def one_rank(x):
     return Distributor(Box(x.min(axis=0) - 1, x.max(axis=0) + 1), comm=MPI.COMM_WORLD)
 
 
-def test_two_level_preconditioner_is_spd_and_galerkin(system):
-    """On the owned block alone (no ghosts): E from the stencil equals Z^T A Z, and
-    M^{-1} = D^{-1} + Z E^{-1} Z^T, applied to the unit vectors, is symmetric positive
-    definite."""
+def test_two_level_preconditioner_against_its_definition(system):
+    """On the owned block alone (no ghosts): AZ and E = Z^T A Z from the stencils equal
+    the dense products; M^{-1} applied to the unit vectors is A-DEF2,
+    (I - Q A) D^{-1} + Q with Q = Z E^{-1} Z^T, and its additive form D^{-1} + Q is
+    symmetric positive definite; the corrected start has Z^T r = 0."""
     x, n, off, idx, c, diag, unknown_a = system
     xo = x[:n]
     off_o, idx_o, _ = build_neighbours(np.ascontiguousarray(xo), 2 * H, n)
@@ -84,6 +85,7 @@ def test_two_level_preconditioner_is_spd_and_galerkin(system):
     sys_ = csr.compact(off_o, idx_o, c_o, 1.0, unknown)
     dist = one_rank(xo)
     m = pc.preconditioner("two-level", dist, sys_, diag_o, unknown, xo, DX, 2 * H)
+    assert m.deflate
     agg, cell_ijk, number, shape, cell = pc.aggregates(xo, unknown, dist, DX)
     nc = len(cell_ijk)
     assert 5 < nc < n // 10 and np.all(agg[~unknown] == -1) and np.all(agg[unknown] >= 0)
@@ -91,16 +93,35 @@ def test_two_level_preconditioner_is_spd_and_galerkin(system):
     z = np.zeros((n, nc))
     z[np.flatnonzero(unknown), agg[unknown]] = 1.0
     reach = int(np.ceil(2 * H / cell * (1 + 1e-9)))
-    e = pc.coarse_operator(pc.coarse_stencil(*sys_, diag_o, agg, cell_ijk, reach), cell_ijk, number,
-                           shape, reach).toarray()
+    az, e, dropped = pc.coarse_rows(*sys_, diag_o, agg, cell_ijk, reach)
+    neighbour = pc.neighbour_table(cell_ijk, number, shape, reach)
+    e = pc.coarse_operator(e, neighbour).toarray()
+    assert dropped == 0
     assert np.allclose(e, z.T @ a @ z, rtol=1e-12, atol=1e-12 * np.abs(e).max())
+    az_off, az_col, az_val = pc.compress_rows(az, agg, neighbour)
+    az_dense = np.zeros((n, nc))
+    np.add.at(az_dense, (np.repeat(np.arange(n), np.diff(az_off)), az_col), az_val)
+    assert np.allclose(az_dense, a @ z, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+    q = z @ np.linalg.solve(e, z.T)
+    dinv = np.diag(1.0 / diag_o)
     minv = np.stack([m(col) for col in np.eye(n)], axis=1)
-    assert np.allclose(minv, minv.T, rtol=1e-10, atol=1e-12 * np.abs(minv).max())
-    assert np.linalg.eigvalsh(0.5 * (minv + minv.T)).min() > 0
-    # the fused form: the same z and the global products r.r, r.z
+    want = (np.eye(n) - q @ a) @ dinv + q
+    assert np.allclose(minv, want, rtol=1e-9, atol=1e-10 * np.abs(want).max())
     r = np.random.default_rng(1).normal(size=n)
     zf, rr, rz = m.fused(r)
     assert np.allclose(zf, minv @ r) and np.isclose(rr, r @ r) and np.isclose(rz, r @ (minv @ r))
+    # the additive form
+    m.deflate = False
+    additive = np.stack([m(col) for col in np.eye(n)], axis=1)
+    assert np.allclose(additive, dinv + q, rtol=1e-9, atol=1e-10 * np.abs(additive).max())
+    assert np.linalg.eigvalsh(0.5 * (additive + additive.T)).min() > 0
+    # the start: x + Q r, with its residual
+    m.deflate = True
+    b = np.where(unknown, r, 0.0)
+    x0 = np.where(unknown, np.cos(xo[:, 0]), 0.0)
+    xs, rs = m.start(x0.copy(), b - a @ x0)
+    assert np.allclose(xs, x0 + q @ (b - a @ x0)) and np.allclose(rs, b - a @ xs)
+    assert np.abs(z.T @ rs).max() < 1e-10 * np.abs(b).max()
 
 
 def test_cg_two_level_against_direct_solve(system):
