@@ -44,9 +44,12 @@ PRECONDITIONERS = ("two-level", "jacobi")
 #: support (2.6 dx) the stencil of E grows from 27 to 125 cells and its setup costs more
 #: than the iterations it saves
 COARSE_CELL_DX = 3.0
-#: most coarse unknowns: beyond, the cells grow (the stencil of E is summed over the
-#: ranks and E factored on each)
-COARSE_MAX = 20000
+#: most coarse unknowns: beyond, the cells grow by CELL_GROWTH. The sparse LU of E costs
+#: about nc^2 (10 ms at nc = 1581, 108 ms at 4848, 350 ms at 6500, one core) and is made
+#: once per solve; a coarser space costs iterations instead (24 per pressure solve with
+#: cells of 3 dx, 31 with 4 dx, 38 with 5 dx on the slump)
+COARSE_MAX = 3000
+CELL_GROWTH = 1.1
 
 
 @njit(cache=True)
@@ -173,7 +176,7 @@ def aggregates(x, unknown, dist, dx, cell_dx=COARSE_CELL_DX, most=COARSE_MAX):
     of every grid cell (-1: empty), the grid's shape and its edge. The aggregates are the
     occupied cells of a grid of edge ``cell_dx * dx`` over the global bounding box of the
     unknowns, numbered in grid order (the same on every rank count); the cells grow by
-    1.25 until at most ``most`` are occupied."""
+    CELL_GROWTH until at most ``most`` are occupied."""
     pts = x[unknown]
     lo = np.array([dist.min(pts[:, a], empty=np.inf) for a in range(3)])
     hi = np.array([dist.max(pts[:, a], empty=-np.inf) for a in range(3)])
@@ -188,7 +191,7 @@ def aggregates(x, unknown, dist, dx, cell_dx=COARSE_CELL_DX, most=COARSE_MAX):
         occupied = dist.sum(np.bincount(flat, minlength=int(np.prod(shape))).astype(np.float64)) > 0
         if int(occupied.sum()) <= most:
             break
-        cell *= 1.25
+        cell *= CELL_GROWTH
     number = np.where(occupied, np.cumsum(occupied) - 1, -1)
     agg[unknown] = number[flat]
     cell_ijk = np.stack(np.unravel_index(np.flatnonzero(occupied), tuple(shape)), axis=1).astype(np.int64)
