@@ -42,6 +42,7 @@ DAM_CI = ["spacing_m=0.01", "geometry.tank_depth_m=0.1"]
     ("dam-break", 2, DAM_CI),
     ("dam-break", 3, DAM_CI),
     ("dam-break", 4, DAM_CI),
+    ("dam-break", 2, [*DAM_CI, "solver.preconditioner=jacobi"]),
     # periodic along the cut axis; slabs of two particle layers on 3 ranks, shorter than
     # the halo on 4
     ("poiseuille-bingham", 2, ["fluid.yield_stress_pa=15"]),
@@ -54,7 +55,8 @@ def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     within one iteration per solve on average: the sums run in another order on another
     rank count, so a solve that ends within rounding of its tolerance can take one
     iteration more or less (seen only in the closed periodic channel, whose pressure is
-    fixed up to a constant)."""
+    fixed up to a constant). Both preconditioners (the default two-level one, and
+    Jacobi) are independent of the rank count."""
     args = ["solver.max_steps=12", *EXACT, *sets]
     one, f1 = _run(tmp_path, "one", 1, case, *args)
     many, fn = _run(tmp_path, "many", nprocs, case, *args)
