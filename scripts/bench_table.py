@@ -3,6 +3,8 @@ import json
 import platform
 import sys
 
+import numpy as np
+
 rows = [json.loads(line) for line in open(sys.argv[1]) if line.strip()]
 print(f"# {platform.node()} {platform.processor() or platform.machine()}, python {platform.python_version()}")
 
@@ -63,13 +65,18 @@ if timed:
          lambda r: f"{r['memory_bytes_per_particle']:.0f} ({r['memory_bytes_per_mix_particle']:.0f})"),
         ("phase_s_per_step", "% of the step", shares),
     ], timed)
-    # strong scaling: the same case on 1 and on more ranks
+    # strong scaling: the same case on 1 and on more ranks, the best run of each (a shared
+    # machine only ever slows a run down)
+    best = {}
     for r in timed:
-        one = [o for o in timed if o["ranks"] == 1 and o["particles"] == r["particles"]
-               and o["label"] == r["label"]]
-        if r["ranks"] > 1 and one:
-            e = one[-1]["wall_per_step_s"] / (r["ranks"] * r["wall_per_step_s"])
-            print(f"strong-scaling efficiency {r['label']} 1 -> {r['ranks']} ranks: {100 * e:.0f}%")
+        key = (r["label"], r["particles"], r["ranks"])
+        best[key] = min(best.get(key, np.inf), r["wall_per_step_s"])
+    for (label, n, ranks), t in best.items():
+        if ranks > 1 and (label, n, 1) in best:
+            e = best[label, n, 1] / (ranks * t)
+            runs = sum(1 for r in timed if (r["label"], r["particles"], r["ranks"]) == (label, n, ranks))
+            print(f"strong-scaling efficiency {label} 1 -> {ranks} ranks: {100 * e:.0f}% "
+                  f"(best of {runs} run(s): {best[label, n, 1]:.3f} and {t:.3f} s/step)")
 cold = [r for r in slump if r["label"] == "compile-cold"]
 warm = [r for r in slump if r["label"] == "compile-warm"]
 if cold and warm:
