@@ -111,6 +111,9 @@ class Distributor:
     def min(self, data, empty: float = np.inf) -> float:
         return reduce.global_min(self.comm, data, empty)
 
+    def concatenate(self, a: np.ndarray) -> np.ndarray:
+        return reduce.global_concatenate(self.comm, a)
+
     def dot(self, a: np.ndarray, b: np.ndarray) -> float:
         return reduce.global_dot(self.comm, a, b)
 

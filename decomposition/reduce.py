@@ -55,3 +55,10 @@ def global_dot(comm: MPI.Comm, a: np.ndarray, b: np.ndarray) -> float:
 def global_norm(comm: MPI.Comm, a: np.ndarray) -> float:
     """Euclidean norm of a distributed vector."""
     return float(np.sqrt(global_dot(comm, a, a)))
+
+
+def global_concatenate(comm: MPI.Comm, a: np.ndarray) -> np.ndarray:
+    """The rows of ``a`` of every rank, in rank order, on every rank (for small sets:
+    the fibres of a run, a few numbers per rank; it goes through pickling)."""
+    parts = comm.allgather(np.ascontiguousarray(a))
+    return np.concatenate(parts, axis=0)

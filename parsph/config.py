@@ -320,6 +320,11 @@ SCHEMA: tuple[Param, ...] = (
           "m of tau = eta*gdot + tau0*(1 - exp(-m*gdot))", min=0.0, min_inclusive=False),
     Param("fluid.viscosity_cap_pa_s", float, 0.0, "Pa s",
           "cap on the apparent viscosity, 0 for no cap", min=0.0),
+    Param("fluid.aggregate_volume_fraction", float, 0.0, "",
+          "share of the mix's volume in coarse aggregate, carried by particles of kind aggregate",
+          min=0.0, max=0.6),
+    Param("fluid.aggregate_density_kg_m3", float, 2700.0, "kg/m^3",
+          "particle density of the coarse aggregate", min=0.0, min_inclusive=False),
     Param("solver.cfl", float, 0.2, "", "CFL number", min=0.0, max=1.0, min_inclusive=False),
     Param("solver.dt_max_s", float, 1e-2, "s", "largest time step", min=0.0, min_inclusive=False),
     Param("solver.pressure_rtol", float, 1e-8, "", "relative residual of the pressure CG",
@@ -431,6 +436,12 @@ def _cross_check(cfg: "Config") -> None:
             f"fluid.viscosity_cap_pa_s = {_show(cap)}: below the plastic viscosity "
             f"fluid.viscosity_pa_s = {_show(eta)}; must be 0 (no cap) or >= {_show(eta)} (Pa s)",
             "fluid.viscosity_cap_pa_s")
+    phi, rho_a = cfg.fluid.aggregate_volume_fraction, cfg.fluid.aggregate_density_kg_m3
+    if phi > 0 and not phi * rho_a < cfg.fluid.density_kg_m3:
+        raise ConfigError(
+            f"fluid.aggregate_volume_fraction = {_show(phi)} at fluid.aggregate_density_kg_m3 = "
+            f"{_show(rho_a)} leaves the mortar no mass: phi x rho_a must stay below "
+            f"fluid.density_kg_m3 = {_show(cfg.fluid.density_kg_m3)}", "fluid.aggregate_volume_fraction")
     info = CASES[cfg.case]
     if info.check is not None:
         msg = info.check(cfg)
@@ -1153,10 +1164,33 @@ def _check_slump(cfg: Any) -> str | None:
     if not g.plate_diameter_m > g.cone_base_diameter_m + 8 * cfg.spacing_m:
         return (f"geometry.plate_diameter_m = {_show(g.plate_diameter_m)}: must exceed the cone's base "
                 f"geometry.cone_base_diameter_m = {_show(g.cone_base_diameter_m)} by 8 spacings")
+    if cfg.case == "slump-bingham" and not cfg.fluid.yield_stress_pa > 0:
+        return (f"fluid.yield_stress_pa = {_show(cfg.fluid.yield_stress_pa)}: the Roussel & Coussot "
+                f"check needs a yield stress above 0 Pa (the spread radius goes as tau0^(-1/5))")
     if g.lift_time_s > 0 and not g.lift_height_m >= 2 * cfg.spacing_m:
         return (f"geometry.lift_height_m = {_show(g.lift_height_m)}: must be at least two spacings, "
                 f"{_show(2 * cfg.spacing_m)} m")
     return None
+
+
+#: the slump's body-force limit on the time step, dt <= C sqrt(h/g): the viscous mix
+#: falls slowly (the general 0.05 keeps a water column's volume; here it would take
+#: 2 ms steps at 12 mm where the CFL limit allows 10 ms)
+SLUMP_BODY_FORCE_DT = 0.25
+
+
+def _slump_geometry() -> list[Param]:
+    """The geometry keys of every slump case: the Abrams cone, the plate, the lift."""
+    return [_length("cone_base_diameter_m", 0.2, "base diameter of the Abrams cone"),
+            _length("cone_top_diameter_m", 0.1, "top diameter of the Abrams cone"),
+            _length("cone_height_m", 0.3, "height of the Abrams cone"),
+            _length("plate_diameter_m", 1.0, "diameter of the base plate"),
+            Param("geometry.lift_time_s", float, 2.0, "s",
+                  "time to lift the cone (EN: 1 to 3 s); 0 removes it at once", min=0.0),
+            _length("lift_height_m", 0.3, "how far the cone is lifted"),
+            Param("geometry.cone_slip", bool, True, "",
+                  "the cone is a free-slip wall (wetted steel); false: no-slip, which lifts a "
+                  "skin of the mix with the cone")]
 
 
 def _slump_mix(name: str, lab: str):
@@ -1168,25 +1202,28 @@ def _slump_mix(name: str, lab: str):
         f"slump flow (EN 12350-8) of the seed's {name.replace('mix', 'Mix ')} "
         f"(eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa inferred "
         f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%)",
-        [_length("cone_base_diameter_m", 0.2, "base diameter of the Abrams cone"),
-         _length("cone_top_diameter_m", 0.1, "top diameter of the Abrams cone"),
-         _length("cone_height_m", 0.3, "height of the Abrams cone"),
-         _length("plate_diameter_m", 1.0, "diameter of the base plate"),
-         Param("geometry.lift_time_s", float, 2.0, "s",
-               "time to lift the cone (EN: 1 to 3 s); 0 removes it at once", min=0.0),
-         _length("lift_height_m", 0.3, "how far the cone is lifted"),
-         Param("geometry.cone_slip", bool, True, "",
-               "the cone is a free-slip wall (wetted steel); false: no-slip, which lifts a "
-               "skin of the mix with the cone")],
+        _slump_geometry(),
         {"fluid.density_kg_m3": round(mix.matrix_density_kg_m3, 2),
          "fluid.viscosity_pa_s": mix.plastic_viscosity_pa_s,
          "fluid.yield_stress_pa": round(mix.yield_stress_pa, 2),
          "fibres.volume_fraction": mix.fibre_volume_fraction, "fibres.length_m": mix.fibre_length_m,
+         "fluid.aggregate_volume_fraction": round(mix.aggregate_volume_fraction, 4),
+         "fluid.aggregate_density_kg_m3": mix.aggregate_density_kg_m3,
          # the paper's resolution: 23,581 particles in the 5.50 L cone
-         "spacing_m": 0.00615, "end_time_s": 20.0},
+         "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
         check=_check_slump,
     )
 
 
 _slump_mix("mix1", "760 mm")
 _slump_mix("mix2", "850 mm")
+register_case(
+    "slump-bingham",
+    "Roussel & Coussot check: a Bingham fluid without fibres slumps from the Abrams cone; "
+    "final spread radius against R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5)",
+    _slump_geometry(),
+    {"fluid.density_kg_m3": 2300.0, "fluid.viscosity_pa_s": 40.0, "fluid.yield_stress_pa": 100.0,
+     "fibres.volume_fraction": 0.0, "spacing_m": 0.00615, "end_time_s": 20.0,
+     "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
+    check=_check_slump,
+)

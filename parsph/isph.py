@@ -22,8 +22,9 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
 5. corrector :math:`u^{n+1} = u^* - \Delta t \nabla p / \rho` with the corrected
    gradient (Bonet & Lok 1999);
 6. advection :math:`x^{n+1} = x^n + \Delta t u^{n+1}`, then particle shifting against
-   volume drift and clumping (Lind et al. 2012), away from the free surface and not on
-   fibre ends (they follow the flow); the fibres are then restored to their length
+   volume drift and clumping (Lind et al. 2012), only along the surface near the free
+   surface (:func:`shift_direction`) and not on fibre ends (they follow the flow); the
+   fibres are then restored to their length
    (:func:`parsph.fibres.hold_length`);
 7. migration of the particles to their new owners.
 
@@ -277,9 +278,11 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
     div = op.divergence(off, idx, xa, vs_a, vol_a, h, kind_a != WALL)
     if ph.density_relaxation > 0:
         # density-invariant term (Asai et al. 2012): the compression the approximate
-        # projection leaves behind is pushed back out over the following steps
-        m_a = np.concatenate([ps["m"], gh["m"]])
-        rho_k = op.kernel_density(off, idx, r_ij, m_a, h) / (ph.lattice_density * ps["rho"])
+        # projection leaves behind is pushed back out over the following steps. The
+        # compression is that of the particles' volumes, sum_j V_j W_ij against the
+        # resting lattice's: the mass sum would take a heavier neighbour (a fibre end,
+        # an aggregate) for compression
+        rho_k = op.kernel_density(off, idx, r_ij, vol_a, h) / ph.lattice_density
         full = ~wall & ~free & (divr > FULL_SUPPORT)
         div = div + np.where(full, ph.density_relaxation * (1.0 - rho_k) / dt, 0.0)
     p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc)
@@ -296,10 +299,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
     # 6. advection and shifting
     x_new = ps["x"] + dt * v_new
     if ph.shifting > 0:
-        speed = np.sqrt((v_new ** 2).sum(axis=1))
-        # near the free surface the concentration gradient is the surface itself
-        interior = moving & ~free & (gc_h < 0.5 * FREE_SURFACE_GRADIENT) & (ps["kind"] != FIBRE_END)
-        x_new[interior] -= (ph.shifting * h * dt * speed[interior])[:, None] * gc[interior]
+        x_new -= (ph.shifting * h * dt * np.sqrt((v_new ** 2).sum(axis=1)))[:, None] * shift_direction(
+            ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h)
     stretch = hold_length(x_new, v_new, ps.groups, ps.ids, ph.fibre_length, dist.box)
     ps["x"], ps["v"] = x_new, v_new
 
@@ -308,6 +309,33 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
                         dist.max(np.sqrt((v_new ** 2).sum(axis=1)), empty=0.0),
                         dist.max(np.array([stretch]), empty=0.0))
     return ps, report
+
+
+def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h):
+    r"""The direction s_i of the particle shift dr_i = -A h |u_i| dt s_i (Lind et al.
+    2012). Inside the fluid s = grad C. Near the free surface (a free-surface particle,
+    or |grad C| h above half the detection threshold) grad C is mostly the surface
+    itself, and shifting along it would push particles out through the surface or pack
+    them against it: there s = (I - n n) grad C, only its part along the surface, with
+    the surface normal n from the kernel average of grad C over the neighbours (the
+    average keeps the surface's direction and drops the particle-scale disorder that
+    the tangential part carries). Without it a layer one or two particles thick (all of
+    it surface: a late slump spread) is never reordered and clumps."""
+    s = np.zeros_like(gc)
+    interior = movable & ~free & (gc_h < 0.5 * FREE_SURFACE_GRADIENT)
+    s[interior] = gc[interior]
+    near = movable & ~interior
+    if dist.count(int(near.sum())) == 0:
+        return s
+    gc_a = np.concatenate([gc, dist.refresh(gc)])
+    normal = op.kernel_average(off, idx, r_ij, vol_a, gc_a, h)
+    length = np.sqrt((normal ** 2).sum(axis=1))
+    # a particle with no clear surface direction (a droplet) is left where it is
+    near &= length * h > 0.1 * FREE_SURFACE_GRADIENT
+    nh = normal[near] / length[near, None]
+    g = gc[near]
+    s[near] = g - (g * nh).sum(axis=1)[:, None] * nh
+    return s
 
 
 def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a, normal_a, depth_a,

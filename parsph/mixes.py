@@ -6,6 +6,10 @@ material parameters of a case, from ``data/seed_mixes.csv``.
   density is their sum plus the superplasticiser (its mass ratio to the water times the
   water), without the fibres, which the fibre end particles carry on top
   (:mod:`parsph.fibres`). The mix density adds the fibres' steel, Vf x 7850 kg/m^3.
+- **Coarse aggregate** (Mix 1: 833 kg of crushed limestone below 10 mm per m^3): a
+  share 833 / 2700 = 30.9% of the particles, of kind aggregate at the limestone's
+  density 2700 kg/m^3 (an assumed value; the paper gives the mass only), the others
+  carrying the mortar (:mod:`parsph.aggregates`). Mix 2 has none.
 - **Yield stress**: not in the paper. It is inferred from each mix's laboratory spread
   SF through the pancake limit of Roussel & Coussot (2005),
   R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5), solved for tau0 with R = SF/2, Omega
@@ -24,6 +28,9 @@ DATA = Path(__file__).resolve().parent / "data" / "seed_mixes.csv"
 #: the Abrams cone: base and top diameters, height (EN 12350-8), m
 CONE = (0.2, 0.1, 0.3)
 STEEL_DENSITY = 7850.0  # kg/m^3
+#: particle density of crushed limestone (the seed's coarse aggregate), kg/m^3: the
+#: paper gives only the mass per m^3; 2700 is the usual value for limestone
+LIMESTONE_DENSITY = 2700.0
 G = 9.81  # m/s^2
 
 
@@ -58,6 +65,12 @@ class Mix:
     lab_spread_m: float
     lab_t500_s: float
     coarse_aggregate_kg_m3: float
+    aggregate_density_kg_m3: float = LIMESTONE_DENSITY
+
+    @property
+    def aggregate_volume_fraction(self) -> float:
+        """The coarse aggregate's share of a m^3 of concrete: its mass over its density."""
+        return self.coarse_aggregate_kg_m3 / self.aggregate_density_kg_m3
 
 
 def _table() -> dict[str, dict[str, float]]:

@@ -374,3 +374,29 @@ def concentration_gradient(offsets, indices, x, vol, h, dx):
             out[i, 1] += f * d1
             out[i, 2] += f * d2
     return out
+
+
+@njit(cache=True)
+def kernel_average(offsets, indices, dist, vol, f, h):
+    r"""<f>_i = (\sum_j V_j f_j W_ij) / (\sum_j V_j W_ij), the particle itself included:
+    the Shepard-normalised kernel average of a vector field ``f`` over owned + ghost
+    rows, for the owned particles."""
+    n = len(offsets) - 1
+    out = np.zeros((n, 3))
+    w0 = w_wendland(0.0, h)
+    for i in range(n):
+        s = vol[i] * w0
+        a0 = s * f[i, 0]
+        a1 = s * f[i, 1]
+        a2 = s * f[i, 2]
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            w = vol[j] * w_wendland(dist[k], h)
+            s += w
+            a0 += w * f[j, 0]
+            a1 += w * f[j, 1]
+            a2 += w * f[j, 2]
+        out[i, 0] = a0 / s
+        out[i, 1] = a1 / s
+        out[i, 2] = a2 / s
+    return out

@@ -15,6 +15,7 @@ from . import checkpoint
 from . import operators as op
 from .cases import BUILDERS
 from .checkpoint import Checkpointer, RunState, run_stream
+from .aggregates import tag_aggregates
 from .fibres import fibre_count, length_error, place_fibres
 from .h5io import code_version
 from .health import check_step, speed_limit
@@ -48,6 +49,10 @@ def physics_from_config(cfg) -> Physics:
     )
 
 
+#: the key of the random stream that picks the aggregate particles
+AGGREGATE_STREAM = 2
+
+
 def initial_particles(cfg, comm):
     """The case's particles, each rank keeping those in its share of the box. Fibres
     (``[fibres]``) are placed at random among the fluid unless the case placed its own."""
@@ -57,6 +62,8 @@ def initial_particles(cfg, comm):
         count = fibre_count(cfg, int(np.sum(fields["kind"] == FLUID)))
         # every rank draws the same fibres from the same seed
         fields = place_fibres(fields, cfg, count, np.random.default_rng(cfg.seed), box)
+    # a stream of its own, so that the fibres are the same with and without aggregate
+    fields = tag_aggregates(fields, cfg, np.random.default_rng([cfg.seed, AGGREGATE_STREAM]))
     dist = Distributor(box, axis=cfg.parallel.axis, comm=comm,
                        rebalance_threshold=cfg.parallel.rebalance_threshold)
     # every rank builds the same global set and keeps an even share of it by id;

@@ -53,13 +53,20 @@ def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     run to 1e-8 relative (CG tolerances 1e-10), with the same CG iteration counts to
     within one iteration per solve on average: the sums run in another order on another
     rank count, so a solve that ends within rounding of its tolerance can take one
-    iteration more or less (seen only in the closed periodic channel, whose pressure is
-    fixed up to a constant)."""
+    iteration more or less.
+
+    Not the pressure iterations of the closed periodic channel: its flow is parallel,
+    so the right-hand side of its pressure equation (fixed up to a constant) is rounding
+    noise, and the count of a solve of noise to 1e-10 is noise too (measured: 48 against
+    30 iterations at step 9 of 12 on 1 and 2 ranks, with the pressures equal to 2e-10)."""
     args = ["solver.max_steps=12", *EXACT, *sets]
     one, f1 = _run(tmp_path, "one", 1, case, *args)
     many, fn = _run(tmp_path, "many", nprocs, case, *args)
     assert many["ranks"] == nprocs and many["steps"] == one["steps"] == 12
-    for k in ("pressure_cg_iterations_mean", "viscous_cg_iterations_mean"):
+    solves = ["viscous_cg_iterations_mean"]
+    if case != "poiseuille-bingham":
+        solves.append("pressure_cg_iterations_mean")
+    for k in solves:
         assert abs(many[k] - one[k]) <= 1.0, (k, many[k], one[k])
     for k in ("x", "v", "p"):
         a, b = f1[k][()], fn[k][()]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mpirun import run_mpi
-from parsph.kinds import FIBRE_END, WALL
+from parsph.kinds import AGGREGATE, FIBRE_END, FLUID, WALL
 
 pytestmark = pytest.mark.mpi
 
@@ -35,3 +35,41 @@ def test_cone_lift_releases_the_mix(tmp_path):
     assert d[0] == pytest.approx(0.2, abs=0.03)        # the cone's base
     assert d[-1] > 0.35 and s["final_spread_area_diameter_m"] > 0.3
     assert s["lab_final_spread_m"] == 0.76 and s["lab_t500_s"] == 3.0
+    # the coarse aggregate: 833 / 2700 of the fluid particles, counted per ring
+    agg = kind == AGGREGATE
+    assert agg.sum() == round(0.3085 * (agg.sum() + (kind == FLUID).sum()))
+    rings = s["aggregate_rings"]
+    assert rings["count"] == agg.sum() and sum(rings["zone_counts"]) == agg.sum()
+    assert len(rings["zone_counts"]) == 5 and 0 <= rings["chi2_p_value"] <= 1
+    assert s["fibre_rings"]["count"] == s["fibres"]
+    assert set(s["fibre_sections"]) == {"centre_normal_x", "mid_radius_radial_normal",
+                                        "mid_radius_tangential_normal"}
+    assert s["roussel_coussot_radius_m"] == pytest.approx(0.3795, abs=2e-3)
+
+
+@pytest.mark.parametrize("tau0_pa,end_s,error_max", [
+    # measured at 1.5 s: +0.1% (H/R = 0.22); at 2.5 s: -6.5% (H/R = 0.15), still
+    # creeping by a few mm/s as the layer thins to three particles
+    (200.0, 1.5, 0.05),
+    (100.0, 2.5, 0.10),
+])
+def test_roussel_coussot_spread(tmp_path, tau0_pa, end_s, error_max):
+    """Roussel & Coussot (2005): a Bingham fluid (eta = 40 Pa s, rho = 2300 kg/m3, no
+    fibres) released at once from the Abrams cone spreads to the radius
+    R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5), here for the lattice's 5.50 L at
+    dx = 12 mm (3,200 mix particles) on 2 ranks. tau0 = 50 Pa (R = 0.30 m, a layer of
+    20 mm, under two spacings) is beyond this resolution: -16% at 1.5 s."""
+    out = tmp_path / "rc"
+    run_mpi("run_case.py", 2, out, "slump-bingham", "--spacing", "0.012", "--end-time", str(end_s),
+            "--set", f"fluid.yield_stress_pa={tau0_pa}", "geometry.lift_time_s=0",
+            "output.interval_s=10", timeout=900)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mix_volume_m3"] == pytest.approx(5.50e-3, rel=0.01)
+    radius = (225 * 2300 * 9.81 * s["mix_volume_m3"] ** 2 / (128 * np.pi ** 2 * tau0_pa)) ** 0.2
+    assert s["roussel_coussot_radius_m"] == pytest.approx(radius, rel=1e-12)
+    assert abs(s["spread_radius_error"]) < error_max, s["spread_radius_error"]
+    # a thin spread (the formula's premise) that has stopped falling
+    assert s["height_over_radius"] < 0.3
+    t, d = np.array(s["spread_history"]).T
+    late = t > 0.6 * end_s
+    assert (d[late][-1] - d[late][0]) / (t[late][-1] - t[late][0]) < 0.03  # m/s

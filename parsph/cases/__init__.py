@@ -11,4 +11,5 @@ BUILDERS = {
     "shear-fibre": shear_fibre,
     "slump-mix1": slump,
     "slump-mix2": slump,
+    "slump-bingham": slump,
 }

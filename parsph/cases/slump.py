@@ -189,10 +189,97 @@ def metrics(ps, dist, cfg, history) -> dict:
     out["final_height_m"] = zmax
     out["height_over_radius"] = zmax / (0.5 * mean_d)
     out["lift_time_s"] = cfg.geometry.lift_time_s
+    if cfg.fluid.yield_stress_pa > 0:
+        # Roussel & Coussot (2005) for the volume the particles carry (the lattice's cone,
+        # within a few percent of the exact 5.50 L), against the final spread's radius
+        from ..mixes import spread_radius
+
+        volume = dist.sum(float(ps["vol"][mix].sum()))
+        radius = spread_radius(cfg.fluid.yield_stress_pa, cfg.fluid.density_kg_m3, volume,
+                               float(np.linalg.norm(cfg.gravity_m_s2)))
+        out["mix_volume_m3"] = volume
+        out["roussel_coussot_radius_m"] = radius
+        out["spread_radius_error"] = (0.5 * mean_d - radius) / radius
+    out.update(rest_state(ps, dist, cfg, 0.5 * mean_d))
     name = cfg.case.removeprefix("slump-")
     if name in ("mix1", "mix2"):
         from ..mixes import seed_mix
 
         mix = seed_mix(name)
         out["lab_final_spread_m"], out["lab_t500_s"] = mix.lab_spread_m, mix.lab_t500_s
+    return out
+
+
+#: radial rings of equal width over the spread for the homogeneity and orientation
+RINGS = 5
+
+
+def _sections(radius: float):
+    """(name, section, window) of the cut sections at rest: a vertical plane through the
+    centre (normal x); at mid-radius, the vertical plane x = R/2 (normal x, radial where
+    it crosses the x axis) and the plane y = 0 over R/4 < x < 3R/4 (normal y, tangential
+    there). ``window`` selects the points of a plane that count, by (x, y)."""
+    from ..section import Section
+
+    everywhere = lambda xy: np.ones(len(xy), bool)  # noqa: E731
+    return [
+        ("centre_normal_x", Section((1, 0, 0), (0, 0, 0)), everywhere),
+        ("mid_radius_radial_normal", Section((1, 0, 0), (0.5 * radius, 0, 0)), everywhere),
+        ("mid_radius_tangential_normal", Section((0, 1, 0), (0, 0, 0)),
+         lambda xy: (xy[:, 0] > 0.25 * radius) & (xy[:, 0] < 0.75 * radius)),
+    ]
+
+
+def rest_state(ps, dist, cfg, radius: float) -> dict:
+    """Homogeneity and fibre orientation of the spread: fibre count and aggregate share
+    per radial ring against a uniform spread (:mod:`parsph.homogeneity`), the orientation
+    tensor per ring in each fibre's (r, t, z) frame (:func:`parsph.orientation.ring_stats`),
+    and the orientation factors of the cut sections of :func:`_sections`
+    (:func:`parsph.section.section_factors`). Rings of equal width out to the spread
+    radius ``radius`` (m), about the plate's centre; a particle beyond it counts in the
+    outer ring."""
+    from ..fibres import fibre_pairs
+    from ..homogeneity import uniformity, zone_of
+    from ..kinds import AGGREGATE
+    from ..orientation import ring_stats
+    from ..section import concrete_section_area, section_factors
+
+    dx = cfg.spacing_m
+    edges = np.linspace(0.0, max(radius, dx), RINGS + 1)
+    mix = ps["kind"] != WALL
+    r = np.minimum(np.hypot(ps["x"][:, 0], ps["x"][:, 1]), edges[-1] * (1 - 1e-12))
+    zone = zone_of(r, edges)
+    share = dist.sum(np.bincount(zone[mix], weights=ps["vol"][mix], minlength=RINGS).astype(float))
+    out = {"ring_edges_m": edges.tolist()}
+    agg = ps["kind"] == AGGREGATE
+    if dist.count(int(agg.sum())):
+        observed = dist.sum(np.bincount(zone[agg], minlength=RINGS).astype(float))
+        out["aggregate_rings"] = uniformity(observed, share)
+    _, a, b = fibre_pairs(ps.groups, ps.ids)
+    if dist.count(len(a)) == 0:
+        return out
+    xa = ps["x"][a]
+    xb = xa + dist.box.minimum_image(ps["x"][b] - xa)
+    ends = dist.concatenate(np.hstack([xa, xb]))
+    xa, xb = ends[:, :3], ends[:, 3:]
+    mid = 0.5 * (xa + xb)
+    p = (xb - xa) / np.linalg.norm(xb - xa, axis=1)[:, None]
+    rm = np.minimum(np.hypot(mid[:, 0], mid[:, 1]), edges[-1] * (1 - 1e-12))
+    out["fibre_rings"] = uniformity(np.bincount(zone_of(rm, edges), minlength=RINGS), share)
+    out["fibre_orientation_rings"] = [s.to_dict() for s in ring_stats(p, mid, (0, 0, 0), edges)]
+    f = cfg.fibres
+    # the volume fraction the simulated fibres make up (the seed's count rule gives far
+    # fewer fibres than the mix's Vf would hold): what the section count estimator needs
+    vf = len(p) * 0.25 * np.pi * f.diameter_m ** 2 * f.length_m / dist.sum(float(ps["vol"][mix].sum()))
+    out["fibre_volume_fraction_simulated"] = vf
+    sections = {}
+    for name, section, window in _sections(radius):
+        keep = window(mid[:, :2])
+        near = mix & window(ps["x"][:, :2])
+        _, count = concrete_section_area(ps["x"][near], ps["kind"][near], section, dx)
+        area = dist.count(count) * dx * dx
+        factors, _ = section_factors(xa[keep], xb[keep], section, f.length_m, f.diameter_m, vf,
+                                     area if area > 0 else None)
+        sections[name] = factors
+    out["fibre_sections"] = sections
     return out
