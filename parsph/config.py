@@ -130,6 +130,10 @@ def _num(x: float) -> str:
     return f"{x:.6g}"
 
 
+#: a number followed by a unit, as in "5 mm" or "0.3m" (the key names the unit instead)
+_WITH_UNIT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*[A-Za-z][A-Za-z0-9/^*. ]*")
+
+
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -217,6 +221,9 @@ class Param:
         t = self.type
         if t is float:
             if not _is_number(value):
+                if self.unit and isinstance(value, str) and _WITH_UNIT.fullmatch(value.strip()):
+                    raise self._type_error(value, "expected a plain number, the unit is in "
+                                                  "the key's name")
                 raise self._type_error(value, "expected a number")
             try:
                 v = float(value)
@@ -432,10 +439,33 @@ def _cross_check(cfg: "Config") -> None:
             f"fluid.viscosity_pa_s = {_show(eta)}; must be 0 (no cap) or >= {_show(eta)} (Pa s)",
             "fluid.viscosity_cap_pa_s")
     info = CASES[cfg.case]
-    if info.check is not None:
-        msg = info.check(cfg)
-        if msg:
-            raise ConfigError(msg)
+    msg = (info.check(cfg) if info.check is not None else None) or _check_random_fibres(cfg, info)
+    if msg:
+        raise ConfigError(msg)
+
+
+def _check_random_fibres(cfg: "Config", info: "CaseInfo") -> str | None:
+    """Fibres placed at random (``fibres.count`` or ``fibres.volume_fraction``) must be
+    slender, resolved by the spacing and shorter than every extent of the fluid region
+    the case names (:attr:`CaseInfo.fibre_room`), or no placement can put both ends of a
+    fibre inside the fluid."""
+    f = cfg.fibres
+    if not (f.count or f.volume_fraction) or info.fibre_room is None:
+        return None
+    L0 = f.length_m
+    if not f.diameter_m < L0:
+        return (f"fibres.diameter_m = {_show(f.diameter_m)}: must be smaller than the fibre "
+                f"length fibres.length_m = {_show(L0)} (a fibre is a slender rod)")
+    if L0 < cfg.spacing_m * (1 - 1e-9):
+        return (f"fibres.length_m = {_show(L0)}: shorter than the particle spacing spacing_m = "
+                f"{_show(cfg.spacing_m)}; a fibre's two end particles must be at least one "
+                f"spacing apart (a finer spacing_m, or longer fibres)")
+    what, room = min(info.fibre_room(cfg), key=lambda named: named[1])
+    if not L0 < room:
+        return (f"fibres.length_m = {_show(L0)}: longer than the fluid region allows; must be "
+                f"shorter than {_num(room)} m ({what}, the smallest extent of the fluid) so that "
+                f"both ends of a fibre lie in the fluid")
+    return None
 
 
 class _ConfigMethods:
@@ -540,7 +570,9 @@ class CaseInfo:
     (dotted key -> value, over the schema defaults) and optional cross-key check.
 
     ``check(cfg) -> str | None`` returns a whole error message (naming the key, its value
-    and what is allowed) or None.
+    and what is allowed) or None. ``fibre_room(cfg)`` names the extents of the fluid
+    region that a fibre placed at random must be shorter than, as (what, length in m)
+    pairs; None for a case that places its own fibres.
     """
 
     name: str
@@ -549,6 +581,7 @@ class CaseInfo:
     defaults: Mapping[str, Any]
     check: Callable[[Any], str | None] | None
     geometry_class: type = field(repr=False)
+    fibre_room: Callable[[Any], Sequence[tuple[str, float]]] | None = None
 
     @property
     def params(self) -> dict[str, Param]:
@@ -571,7 +604,8 @@ def case_params(case: str) -> dict[str, Param]:
 
 
 def register_case(name: str, description: str, geometry_params: Iterable[Param],
-                  defaults: Mapping[str, Any], check: Callable[[Any], str | None] | None = None
+                  defaults: Mapping[str, Any], check: Callable[[Any], str | None] | None = None,
+                  fibre_room: Callable[[Any], Sequence[tuple[str, float]]] | None = None
                   ) -> CaseInfo:
     """Register a built-in case (metadata only: the solver attaches its builder elsewhere).
 
@@ -587,6 +621,9 @@ def register_case(name: str, description: str, geometry_params: Iterable[Param],
         Dotted key -> value overriding the schema defaults for this case.
     check : callable, optional
         ``check(cfg) -> str | None``, the cross-key check run after all values are merged.
+    fibre_room : callable, optional
+        ``fibre_room(cfg) -> [(what, length_m), ...]``: the extents of the fluid region a
+        fibre placed at random must be shorter than (see :class:`CaseInfo`).
 
     Returns
     -------
@@ -610,7 +647,8 @@ def register_case(name: str, description: str, geometry_params: Iterable[Param],
         raise ValueError(f"case {name!r}: duplicate geometry keys")
     info = CaseInfo(name=name, description=description, geometry_params=tuple(geo),
                     defaults=types.MappingProxyType(dict(defaults)), check=check,
-                    geometry_class=_make_section_class("geometry", geo, case=name))
+                    geometry_class=_make_section_class("geometry", geo, case=name),
+                    fibre_room=fibre_room)
     CASES[name] = info
     _PARAMS_CACHE.pop(name, None)
     try:
@@ -1038,11 +1076,28 @@ def _check_periodic(cfg: Any, names: Sequence[str]) -> str | None:
     need = 2.0 * 2.0 * cfg.h_over_dx * cfg.spacing_m
     for n in names:
         length = getattr(cfg.geometry, n)
-        if length < need * (1.0 - 1e-9):
-            return (f"geometry.{n} = {_show(length)}: a periodic length must be at least two "
-                    f"kernel supports, 4 h = {_num(need)} m at spacing_m = {_show(cfg.spacing_m)}, "
+        whole = _whole_spacings(length, cfg.spacing_m)
+        if whole < need * (1.0 - 1e-9):
+            rounded = "" if whole == length else f" ({_num(whole)} m in whole spacings)"
+            return (f"geometry.{n} = {_show(length)}{rounded}: a periodic length must be at least "
+                    f"two kernel supports, 4 h = {_num(need)} m at spacing_m = {_show(cfg.spacing_m)}, "
                     f"h_over_dx = {_show(cfg.h_over_dx)}")
     return None
+
+
+def _whole_spacings(length: float, dx: float) -> float:
+    """A periodic length as the lattice takes it: a whole number (at least one) of
+    spacings (:func:`parsph.cases.common.periodic_lengths`)."""
+    n = length / dx
+    return max(round(n), 1) * dx if n < 1e15 else length
+
+
+def _geometry_room(*names: str) -> Callable[[Any], list[tuple[str, float]]]:
+    """A case's ``fibre_room``: some of its geometry lengths, named with their values."""
+    def room(cfg: Any) -> list[tuple[str, float]]:
+        return [(f"geometry.{n} = {_show(getattr(cfg.geometry, n))}", getattr(cfg.geometry, n))
+                for n in names]
+    return room
 
 
 def _length(key: str, default: float, doc: str) -> Param:
@@ -1051,6 +1106,16 @@ def _length(key: str, default: float, doc: str) -> Param:
 
 def _check_hydrostatic(cfg: Any) -> str | None:
     return check_resolution(cfg, ["column_height_m", "box_width_m"])
+
+
+def _channel_room(cfg: Any) -> list[tuple[str, float]]:
+    """A fibre in a periodic channel: shorter than the gap and than half of each periodic
+    length (so that the nearest image of one end is the other end)."""
+    g = cfg.geometry
+    L, D = (_whole_spacings(v, cfg.spacing_m) for v in (g.length_m, g.depth_m))
+    return [(f"the gap, twice geometry.half_width_m = {_show(g.half_width_m)}", 2 * g.half_width_m),
+            (f"half the periodic length geometry.length_m = {_num(L)}", 0.5 * L),
+            (f"half the periodic depth geometry.depth_m = {_num(D)}", 0.5 * D)]
 
 
 def _check_poiseuille(cfg: Any) -> str | None:
@@ -1074,6 +1139,7 @@ register_case(
     {"fluid.viscosity_pa_s": 1.0, "fluid.yield_stress_pa": 0.0, "end_time_s": 1.0,
      "spacing_m": 0.01, "fluid.density_kg_m3": 1000.0},
     check=_check_hydrostatic,
+    fibre_room=_geometry_room("box_width_m", "column_height_m"),
 )
 
 register_case(
@@ -1089,6 +1155,7 @@ register_case(
      "fluid.yield_stress_pa": 0.0, "spacing_m": 0.002, "end_time_s": 0.6,
      "geometry.length_m": 0.012, "geometry.depth_m": 0.012},
     check=_check_poiseuille,
+    fibre_room=_channel_room,
 )
 
 register_case(
@@ -1101,6 +1168,7 @@ register_case(
     {"fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 1e-3, "fluid.yield_stress_pa": 0.0,
      "spacing_m": 0.005, "end_time_s": 0.25},
     check=_check_dam_break,
+    fibre_room=_geometry_room("column_width_m", "tank_depth_m", "column_height_m"),
 )
 
 
@@ -1113,6 +1181,9 @@ def _check_shear_fibre(cfg: Any) -> str | None:
     if f.count or f.volume_fraction:
         return (f"fibres.count = {f.count}, fibres.volume_fraction = {_show(f.volume_fraction)}: "
                 f"the shear-fibre case places its own five fibres; leave both at 0")
+    if not f.diameter_m < f.length_m:
+        return (f"fibres.diameter_m = {_show(f.diameter_m)}: must be smaller than the fibre "
+                f"length fibres.length_m = {_show(f.length_m)} (a fibre is a slender rod)")
     if not f.length_m < g.half_width_m:
         return (f"fibres.length_m = {_show(f.length_m)}: must be shorter than "
                 f"geometry.half_width_m = {_show(g.half_width_m)} (the fibres turn between the plates)")
@@ -1144,7 +1215,7 @@ register_case(
 
 def _check_slump(cfg: Any) -> str | None:
     g = cfg.geometry
-    coarse = check_resolution(cfg, ["cone_top_diameter_m"], particles_across=5)
+    coarse = check_resolution(cfg, ["cone_top_diameter_m", "cone_height_m"], particles_across=5)
     if coarse:
         return coarse
     if not g.cone_top_diameter_m < g.cone_base_diameter_m:
@@ -1185,6 +1256,7 @@ def _slump_mix(name: str, lab: str):
          # the paper's resolution: 23,581 particles in the 5.50 L cone
          "spacing_m": 0.00615, "end_time_s": 20.0},
         check=_check_slump,
+        fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
     )
 
 

@@ -1,12 +1,29 @@
 """Pieces the case builders share."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from decomposition import Box
 
-from ..geometry import lattice
+from ..geometry import lattice, lattice_count
 from ..kinds import FLUID, WALL
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What a case will build, known before building it (``estimate(cfg)`` of a case):
+    its fluid and wall particle counts (exact for lattice boxes, within a few percent
+    for curved shapes) and the extent of the fluid along x, y, z (m)."""
+
+    fluid: int
+    wall: int
+    fluid_extent_m: tuple[float, float, float]
+
+    @property
+    def particles(self) -> int:
+        return self.fluid + self.wall
 
 
 def particle_fields(fluid: np.ndarray, wall: np.ndarray, dx: float, rho: float,
@@ -63,3 +80,16 @@ def plane_channel(cfg, layers: int) -> tuple[Box, dict[str, np.ndarray]]:
     normal = np.zeros_like(wall)
     normal[:, 1] = -np.sign(wall[:, 1])
     return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3, normal, np.abs(wall[:, 1]) - H)
+
+
+def plane_channel_estimate(cfg, layers: int) -> Estimate:
+    """The :class:`Estimate` of :func:`plane_channel` (exact)."""
+    dx, H = cfg.spacing_m, cfg.geometry.half_width_m
+    if max(cfg.geometry.length_m, cfg.geometry.depth_m) / dx < 1e15:
+        L, D = periodic_lengths(cfg)
+    else:  # a spacing far too fine to run: the lengths as they are
+        L, D = cfg.geometry.length_m, cfg.geometry.depth_m
+    t = layers * dx
+    fluid = lattice_count((0, -H, 0), (L, H, D), dx)
+    wall = lattice_count((0, -H - t, 0), (L, -H, D), dx) + lattice_count((0, H, 0), (L, H + t, D), dx)
+    return Estimate(fluid, wall, (L, 2 * H, D))

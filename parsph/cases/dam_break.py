@@ -8,9 +8,9 @@ import numpy as np
 
 from decomposition import Box
 
-from ..geometry import box_wall_normals, lattice, wall_shell
+from ..geometry import box_wall_normals, lattice, lattice_count, wall_shell, wall_shell_count
 from ..kinds import FLUID
-from .common import particle_fields
+from .common import Estimate, particle_fields
 
 WALL_LAYERS = 3
 
@@ -25,6 +25,15 @@ def setup(cfg):
     box = Box((-t, -t, -t), (g.tank_length_m + t, g.tank_depth_m + t, top + t))
     return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3,
                                 *box_wall_normals(wall, *((0, 0, 0), (g.tank_length_m, g.tank_depth_m, top))))
+
+
+def estimate(cfg) -> Estimate:
+    """The particles :func:`setup` builds (exact), without building them."""
+    dx, g = cfg.spacing_m, cfg.geometry
+    column = (g.column_width_m, g.tank_depth_m, g.column_height_m)
+    return Estimate(lattice_count((0, 0, 0), column, dx),
+                    wall_shell_count((0, 0, 0), (g.tank_length_m, g.tank_depth_m, 1.2 * g.column_height_m),
+                                     dx, WALL_LAYERS), column)
 
 
 def front(ps, dist, dx) -> float:

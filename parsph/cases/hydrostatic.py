@@ -5,9 +5,9 @@ import numpy as np
 
 from decomposition import Box
 
-from ..geometry import box_wall_normals, lattice, wall_shell
+from ..geometry import box_wall_normals, lattice, lattice_count, wall_shell, wall_shell_count
 from ..kinds import FLUID
-from .common import particle_fields
+from .common import Estimate, particle_fields
 
 WALL_LAYERS = 3
 
@@ -21,6 +21,14 @@ def setup(cfg):
     box = Box((-t, -t, -t), (w + t, w + t, 1.2 * hgt + t))
     return box, particle_fields(fluid, wall, dx, cfg.fluid.density_kg_m3,
                                 *box_wall_normals(wall, *((0, 0, 0), (w, w, 1.2 * hgt))))
+
+
+def estimate(cfg) -> Estimate:
+    """The particles :func:`setup` builds (exact), without building them."""
+    dx = cfg.spacing_m
+    w, hgt = cfg.geometry.box_width_m, cfg.geometry.column_height_m
+    return Estimate(lattice_count((0, 0, 0), (w, w, hgt), dx),
+                    wall_shell_count((0, 0, 0), (w, w, 1.2 * hgt), dx, WALL_LAYERS), (w, w, hgt))
 
 
 def _base(ps, dist, cfg):

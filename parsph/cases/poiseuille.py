@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..kinds import FLUID
-from .common import plane_channel
+from .common import plane_channel, plane_channel_estimate
 
 WALL_LAYERS = 3
 #: a stretch of the profile flatter than this share of its steepest slope is plug
@@ -21,6 +21,11 @@ PLUG_SLOPE = 0.05
 
 def setup(cfg):
     return plane_channel(cfg, WALL_LAYERS)
+
+
+def estimate(cfg):
+    """The particles :func:`setup` builds (exact), without building them."""
+    return plane_channel_estimate(cfg, WALL_LAYERS)
 
 
 def body_force(cfg) -> np.ndarray:

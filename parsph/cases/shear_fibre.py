@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..fibres import directions, place_fibres
-from .common import periodic_lengths, plane_channel
+from .common import periodic_lengths, plane_channel, plane_channel_estimate
 
 WALL_LAYERS = 3
 #: the initial angles phi0 of the fibres in the plane of shear, degrees from the flow
@@ -44,6 +44,11 @@ def setup(cfg):
     fields = place_fibres(fields, cfg, n, np.random.default_rng(cfg.seed), box, midpoints=mid,
                           directions=p)
     return box, fields
+
+
+def estimate(cfg):
+    """The particles :func:`setup` builds (exact), without building them."""
+    return plane_channel_estimate(cfg, WALL_LAYERS)
 
 
 def angles(ps, dist, cfg) -> np.ndarray:

@@ -22,7 +22,7 @@ from decomposition import Box
 
 from ..geometry import lattice
 from ..kinds import FIBRE_END, FLUID, WALL
-from .common import particle_fields
+from .common import Estimate, particle_fields
 
 WALL_LAYERS = 3
 #: the spread is at rest when its mean diameter grew by less than REST_RATE_M_S over
@@ -89,6 +89,20 @@ def setup(cfg):
     m = 4 * dx
     box = Box((-Rp - m, -Rp - m, -m), (Rp + m, Rp + m, H + g.lift_height_m + m))
     return box, fields
+
+
+def estimate(cfg) -> Estimate:
+    """The particles :func:`setup` builds, from volumes over dx^3 (within a few percent:
+    the lattice does not follow the curved surfaces): the frustum pi H (R0^2 + R0 R1 +
+    R1^2) / 3, the plate pi Rp^2 x 3 dx, the cone's shell pi (R0 + R1) x slant x 3 dx."""
+    dx, g = cfg.spacing_m, cfg.geometry
+    R0, R1, H, s = _frustum(g)
+    fluid = np.pi * H * (R0 * R0 + R0 * R1 + R1 * R1) / 3 / dx ** 3
+    wall = np.pi * (g.plate_diameter_m / 2) ** 2 * WALL_LAYERS / dx ** 2
+    if g.lift_time_s > 0:
+        wall += np.pi * (R0 + R1) * np.hypot(H, R0 - R1) * WALL_LAYERS / dx ** 2
+    big = 1e30  # a spacing that underflows: far too many to run
+    return Estimate(int(min(fluid, big)), int(min(wall, big)), (2 * R0, 2 * R0, H))
 
 
 def lift_speed(cfg) -> float:
