@@ -4,7 +4,8 @@
 
     parsph cases                                  the built-in cases, one a line
     parsph config CASE [--set key=value ...]      the resolved configuration as TOML
-    parsph run CASE [--set key=value ...] [--spacing M] [--end-time S] [--out DIR] [--quiet]
+    parsph run CASE [--set key=value ...] [--spacing M] [--end-time S] [--out DIR [--overwrite]]
+               [--quiet]
     parsph run --restart DIR [--set key=value ...] [--end-time S]   continue a run
     parsph export-vtk DIR                         VTK files and a .pvd series of the snapshots
     parsph render DIR                             PNG pictures, an animation and plots
@@ -18,6 +19,9 @@ works alone (one rank), under ``mpiexec -n N python -m mpi4py -m parsph.cli ...`
 the ``parsph`` console script. Every rank parses and validates the same input, so a bad
 value fails on all of them at once: rank 0 prints one line ``parsph: error: <message>``
 to stderr, every rank exits with status 2, and MPI is finalised normally (no MPI_Abort).
+What the configuration alone cannot judge (the rank count, memory and disk, the run
+directory, a restart's checkpoint) is checked on rank 0 before the run and told to every
+rank (:mod:`parsph.preflight`), with the same message and status.
 
 The analysis commands (``orientation``, ``section-image``) run on rank 0 alone (the
 other ranks wait for its exit status): they print the orientation factors by name, or
@@ -100,9 +104,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(c)
 
     r = sub.add_parser("run", help="run a case",
-                       description="Run a case, alone or under mpiexec -n N.")
+                       description="Run a case, alone or under mpiexec -n N. Before any step, "
+                                   "every key is validated (type, range, geometry that fits, "
+                                   "fibres that fit), and so are the rank count, the memory and "
+                                   "the disk the run needs, the run directory and, for a "
+                                   "restart, its checkpoint; a problem ends the run with one "
+                                   "message and exit status 2 on every rank.")
     _add_config_args(r, case_optional=True)
-    r.add_argument("--out", metavar="DIR", help="run directory (default runs/<case>-<YYYYmmdd-HHMMSS>)")
+    r.add_argument("--out", metavar="DIR", help="run directory (default runs/<case>-<YYYYmmdd-HHMMSS>); "
+                                                "one holding an earlier run is refused unless "
+                                                "--overwrite")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the earlier run in --out DIR (its snapshots, checkpoint, "
+                        "summary, log, pictures and VTK files; other files are kept)")
     r.add_argument("--restart", metavar="DIR",
                    help="continue the run in DIR from its checkpoint, on any number of ranks "
                         "(CASE may be left out; --set and --end-time change the stored "
@@ -206,6 +220,12 @@ def _cmd_run(args, comm) -> int:
     except ConfigError as e:
         return _error(comm, e.message)
     out_dir = Path(args.out) if args.out else _default_out_dir(cfg.case, comm)
+    from . import preflight
+
+    try:
+        preflight.new_run(cfg, out_dir, comm, overwrite=args.overwrite)
+    except ConfigError as e:
+        return _error(comm, e.message)
     return _simulate(cfg, out_dir, comm)
 
 
@@ -230,38 +250,47 @@ def _simulate(cfg, out_dir: Path, comm, restart: bool = False) -> int:
 
 
 def _cmd_restart(args, comm) -> int:
-    from . import checkpoint
+    from . import checkpoint, preflight
 
     run_dir = Path(args.restart)
     if args.out is not None and Path(args.out).resolve() != run_dir.resolve():
         return _error(comm, f"--out {args.out}: a restart continues in its own directory "
                             f"({run_dir}); copy the directory first to branch off a run")
+    if args.overwrite:
+        return _error(comm, f"--overwrite: a restart continues the run in {run_dir} from its "
+                            f"checkpoint; to start it afresh, run the case with --out {run_dir} "
+                            f"--overwrite")
     overrides = list(args.overrides)
     if args.quiet:
         overrides.append("output.quiet=true")
     if args.spacing is not None:
         overrides.append(f"spacing_m={args.spacing}")
     try:
+        info = preflight.restart_files(run_dir, comm)
         text = checkpoint.read_config_text(run_dir, comm)
         end_time = parse_value(args.end_time) if args.end_time is not None else None
         cfg = checkpoint.restart_config(text, overrides, end_time,
                                         source=str(run_dir / checkpoint.CHECKPOINT_NAME))
+        if args.case is not None and args.case in CASES and args.case != cfg.case:
+            raise ConfigError(f"case {args.case!r}: the checkpoint in {run_dir} is of case "
+                              f"{cfg.case!r}")
+        preflight.restart_plan(cfg, run_dir, comm, info)
     except ConfigError as e:
         return _error(comm, e.message)
-    if args.case is not None and args.case in CASES and args.case != cfg.case:
-        return _error(comm, f"case {args.case!r}: the checkpoint in {run_dir} is of case "
-                            f"{cfg.case!r}")
     return _simulate(cfg, run_dir, comm, restart=True)
 
 
 def _on_root(comm, work) -> int:
     """Run ``work()`` (returning an exit status) on rank 0 alone; every rank returns its
-    status. A missing input (no snapshots in DIR) prints one line and gives status 2."""
+    status. A missing or unreadable input (no snapshots in DIR, a truncated or foreign
+    HDF5 file: :mod:`parsph.h5check`) prints one line and gives status 2."""
+    from .h5check import H5FileError
+
     status = 0
     if comm.Get_rank() == 0:
         try:
             status = work()
-        except FileNotFoundError as e:
+        except (FileNotFoundError, H5FileError) as e:
             print(f"parsph: error: {e}", file=sys.stderr, flush=True)
             status = EXIT_USAGE
     return comm.bcast(status, root=0)

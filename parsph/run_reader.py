@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .h5check import H5FileError, open_h5, reading
 from .kinds import WALL
 
 __all__ = ["FibreState", "RunReadError", "load_fibres"]
@@ -30,7 +31,7 @@ __all__ = ["FibreState", "RunReadError", "load_fibres"]
 FINAL_STATE = "final_state.h5"
 
 
-class RunReadError(Exception):
+class RunReadError(H5FileError):
     """A run directory that cannot be analysed; the message is one line."""
 
 
@@ -104,41 +105,51 @@ def load_fibres(run_dir) -> FibreState:
         The file is missing or unreadable, lacks ``x``, holds no fibres, or has no
         fibre diameter; the message is one line, naming the file.
     """
-    import h5py
-
     p = Path(run_dir)
     path = p / FINAL_STATE if p.is_dir() else p
     if not path.is_file():
         where = f"{p} has no {FINAL_STATE}" if p.is_dir() else f"{path}: no such file or directory"
         raise RunReadError(where)
     try:
-        f = h5py.File(path, "r")
-    except OSError as e:
-        raise RunReadError(f"{path}: cannot read it as HDF5 ({str(e).splitlines()[0]})") from None
-    with f:
-        if "x" not in f:
-            raise RunReadError(f"{path}: has no particle positions (dataset 'x')")
-        x = np.asarray(f["x"][...], dtype=float)
-        if x.ndim != 2 or x.shape[1] != 3:
-            raise RunReadError(f"{path}: dataset 'x' has shape {x.shape}, expected (n, 3)")
-        n = len(x)
-        kind = np.asarray(f["kind"][...], dtype=np.int8) if "kind" in f else np.zeros(n, np.int8)
-        fib = f["fibres"] if "fibres" in f and isinstance(f["fibres"], h5py.Group) else None
-        if fib is not None and "ends" in fib:
-            ends = np.asarray(fib["ends"][...], dtype=np.int64).reshape(-1, 2)
-        elif "group" in f:
-            ends = _pairs_from_groups(np.asarray(f["group"][...], dtype=np.int64), path)
-        else:
-            ends = np.zeros((0, 2), dtype=np.int64)
-        if len(ends) == 0:
-            raise RunReadError(f"{path}: holds no fibres (no 'fibres/ends' and no particle "
-                               f"with a group id >= 0)")
-        if ends.min() < 0 or ends.max() >= n:
-            raise RunReadError(f"{path}: 'fibres/ends' refers to particle ids outside 0..{n - 1}")
-        length = _attr(fib, "length_m")
-        diameter = _attr(fib, "diameter_m")
-        vf = _attr(fib, "volume_fraction")
-        spacing = _attr(f, "spacing_m")
+        f = open_h5(path)
+    except H5FileError as e:
+        raise RunReadError(str(e)) from None
+    try:
+        with f, reading(path):
+            return _read_fibres(f, path)
+    except RunReadError:
+        raise
+    except H5FileError as e:
+        raise RunReadError(str(e)) from None
+
+
+def _read_fibres(f, path: Path) -> FibreState:
+    """The FibreState of an open final state (see :func:`load_fibres`)."""
+    import h5py
+
+    if "x" not in f:
+        raise RunReadError(f"{path}: has no particle positions (dataset 'x')")
+    x = np.asarray(f["x"][...], dtype=float)
+    if x.ndim != 2 or x.shape[1] != 3:
+        raise RunReadError(f"{path}: dataset 'x' has shape {x.shape}, expected (n, 3)")
+    n = len(x)
+    kind = np.asarray(f["kind"][...], dtype=np.int8) if "kind" in f else np.zeros(n, np.int8)
+    fib = f["fibres"] if "fibres" in f and isinstance(f["fibres"], h5py.Group) else None
+    if fib is not None and "ends" in fib:
+        ends = np.asarray(fib["ends"][...], dtype=np.int64).reshape(-1, 2)
+    elif "group" in f:
+        ends = _pairs_from_groups(np.asarray(f["group"][...], dtype=np.int64), path)
+    else:
+        ends = np.zeros((0, 2), dtype=np.int64)
+    if len(ends) == 0:
+        raise RunReadError(f"{path}: holds no fibres (no 'fibres/ends' and no particle "
+                           f"with a group id >= 0)")
+    if ends.min() < 0 or ends.max() >= n:
+        raise RunReadError(f"{path}: 'fibres/ends' refers to particle ids outside 0..{n - 1}")
+    length = _attr(fib, "length_m")
+    diameter = _attr(fib, "diameter_m")
+    vf = _attr(fib, "volume_fraction")
+    spacing = _attr(f, "spacing_m")
     a, b = x[ends[:, 0]], x[ends[:, 1]]
     if np.any(np.all(a == b, axis=1)):
         raise RunReadError(f"{path}: a fibre has both ends at the same point")

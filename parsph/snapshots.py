@@ -43,6 +43,7 @@ from decomposition.blocks import to_key_blocks
 from decomposition.groups import group_members
 
 from . import xdmf
+from .h5check import check_snapshot, open_h5, reading
 from .h5io import code_version, write_by_id, write_concatenated
 from .kinds import NAMES as KIND_NAMES
 
@@ -196,9 +197,13 @@ class SnapshotSeries:
 
 def read_snapshot(path: Path) -> dict:
     """A snapshot (or final_state.h5) read serially: its datasets as arrays, the fibre
-    datasets under ``fibres/<name>``, and the file attributes under ``attrs``."""
+    datasets under ``fibres/<name>``, and the file attributes under ``attrs``.
+
+    Raises :class:`parsph.h5check.H5FileError` (one line naming the file) when the file
+    is missing, truncated, not HDF5 or not a complete snapshot."""
     out: dict = {}
-    with h5py.File(path, "r") as f:
+    with open_h5(path) as f, reading(path):
+        check_snapshot(path, f)
         for name, obj in f.items():
             if isinstance(obj, h5py.Dataset):
                 out[name] = obj[()]

@@ -386,7 +386,7 @@ def test_load_fibres_errors(tmp_path):
         load_fibres(tmp_path)
     (tmp_path / "junk").mkdir()
     (tmp_path / "junk" / "final_state.h5").write_text("not hdf5")
-    with pytest.raises(RunReadError, match="cannot read it as HDF5"):
+    with pytest.raises(RunReadError, match="not an HDF5 file"):
         load_fibres(tmp_path / "junk")
     with h5py.File(tmp_path / "none.h5", "w") as f:
         f["x"] = np.zeros((3, 3))
