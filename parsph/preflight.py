@@ -160,7 +160,8 @@ def free_bytes(path: Path) -> int:
 
 
 def _existing(path: Path) -> Path:
-    p = Path(os.path.abspath(path))
+    """``path`` or its nearest existing parent (relative if ``path`` is)."""
+    p = Path(path)
     while not p.exists() and p != p.parent:
         p = p.parent
     return p
