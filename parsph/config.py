@@ -121,7 +121,9 @@ def _show(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_show(v) for v in value) + "]"
     if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{k} = {_show(v)}" for k, v in value.items()) + "}"
+        # a key as TOML writes it: bare, or quoted (so a message stays one line)
+        return "{" + ", ".join(f"{k if _BARE_KEY.fullmatch(str(k)) else repr(k)} = {_show(v)}"
+                               for k, v in value.items()) + "}"
     return str(value)
 
 

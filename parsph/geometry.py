@@ -5,15 +5,17 @@ import numpy as np
 
 #: :func:`wall_shell_count` is exact up to this many lattice points along an axis
 AXIS_POINTS_EXACT = 1_000_000
+#: the counts of the lattice functions stop here (1e30 points along an axis)
+AXIS_POINTS_CAP = 1e30
 
 
 def _lattice_counts(lo: np.ndarray, hi: np.ndarray, dx: float) -> list[int]:
-    """Points along each axis of :func:`lattice` (Python ints: no overflow however fine;
-    an infinite count, from a spacing that underflows, is capped at 1e30)."""
+    """Points along each axis of :func:`lattice` (Python ints, capped at
+    :data:`AXIS_POINTS_CAP` for a spacing far too fine to run)."""
     counts = []
     for l, h in zip(lo, hi):
-        n = np.floor((h - l) / dx + 1e-9)
-        counts.append(max(int(n), 0) if np.isfinite(n) else 10 ** 30)
+        n = min(np.floor((h - l) / dx + 1e-9), AXIS_POINTS_CAP)
+        counts.append(max(int(n), 0))
     return counts
 
 
@@ -73,7 +75,7 @@ def wall_shell_count(inner_lo, inner_hi, dx: float, layers: int, closed=(True, T
     if max(counts) > AXIS_POINTS_EXACT:
         # far too many to run anyway: the shell's volume over dx^3
         outer = float(np.prod(np.asarray(counts, float)))
-        inner = float(np.prod(np.maximum(inner_hi - inner_lo, 0.0) / dx))
+        inner = float(np.prod(np.minimum(np.maximum(inner_hi - inner_lo, 0.0) / dx, AXIS_POINTS_CAP)))
         return int(max(outer - inner, 0.0))
     axes = lattice_axes(lo, hi, dx)
     inside = [int(np.sum((c > inner_lo[a]) & (c < inner_hi[a]))) for a, c in enumerate(axes)]

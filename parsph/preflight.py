@@ -187,7 +187,7 @@ def check_plan(cfg, ranks: int, est=None) -> None:
             f"or a smaller geometry", "spacing_m")
     _check_fibres(cfg, est.fluid)
     axis = cfg.parallel.axis
-    layers = int(est.fluid_extent_m[axis] / dx + 1e-9)
+    layers = int(min(est.fluid_extent_m[axis] / dx + 1e-9, 1e30))
     allowed = max(1, min(layers, est.fluid // MIN_FLUID_PER_RANK))
     if ranks > allowed:
         raise ConfigError(

@@ -17,10 +17,10 @@ import types
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from parsph import cli
+from parsph import cli, preflight
 from parsph.config import (
     CASES,
     SCHEMA,
@@ -565,20 +565,164 @@ _override = st.one_of(
 )
 
 
+def _check_accepted(cfg, ranks: int = 1) -> None:
+    """What every accepted configuration must also pass: the checks before a run
+    (parsph.preflight: memory, fibres, ranks) raise nothing but a one-line ConfigError,
+    and its planned output is a finite number of bytes."""
+    assert isinstance(cfg, Config)
+    assert all(math.isfinite(x) for x in cfg.gravity_m_s2)
+    est = preflight.estimate(cfg)
+    assert est.fluid >= 0 and est.wall >= 0
+    assert 0 < preflight.planned_output_bytes(cfg, est.particles) < math.inf
+    try:
+        preflight.check_plan(cfg, ranks, est)
+    except ConfigError as e:
+        assert e.message and "\n" not in e.message and str(e) == e.message
+        event(f"refused before the run: {(e.key or 'cross-key')}")
+    else:
+        event("accepted")
+
+
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(case=st.sampled_from(list(CASES)), overrides=st.lists(_override, max_size=4),
        spacing=st.one_of(st.none(), _numbers, st.text(max_size=5)),
-       end_time=st.one_of(st.none(), _numbers))
-def test_random_overrides_only_raise_config_error(case, overrides, spacing, end_time):
+       end_time=st.one_of(st.none(), _numbers), ranks=st.sampled_from([1, 2, 3, 7, 64]))
+def test_random_overrides_only_raise_config_error(case, overrides, spacing, end_time, ranks):
     try:
         cfg = load_config(case, overrides, spacing=spacing, end_time=end_time)
     except ConfigError as e:
         assert e.message and "\n" not in e.message and str(e) == e.message
         return
-    assert isinstance(cfg, Config)
-    assert all(math.isfinite(x) for x in cfg.gravity_m_s2)
+    _check_accepted(cfg, ranks)
     # whatever was accepted writes out and reads back unchanged
     assert config_from_dict(tomllib.loads(cfg.to_toml())) == cfg
+
+
+#: random values of random types for any key: what TOML can hold
+_toml_values = st.recursive(
+    st.one_of(_numbers, st.booleans(), st.text(max_size=6), st.sampled_from(list(CASES)),
+              st.floats(min_value=1e-4, max_value=1.0), st.integers(0, 6),
+              st.dates(), st.datetimes()),
+    lambda inner: st.one_of(st.lists(inner, max_size=4),
+                            st.dictionaries(st.text(max_size=4), inner, max_size=3)),
+    max_leaves=6)
+#: the dotted keys of every case (and some that are not keys), to nest into documents
+_DOC_KEYS = sorted({k for c in CASES for k in case_params(c)} | {"fluid.x", "flud.viscosity_pa_s", "x"})
+
+
+def _nest(flat: dict) -> dict:
+    doc: dict = {}
+    for key, value in flat.items():
+        *tables, name = key.split(".")
+        d = doc
+        for t in tables:
+            d = d.setdefault(t, {})
+            if not isinstance(d, dict):
+                break
+        else:
+            d[name] = value
+    return doc
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=st.one_of(st.sampled_from(list(CASES)), st.text(max_size=12)),
+       flat=st.dictionaries(st.sampled_from(_DOC_KEYS), _toml_values, max_size=8),
+       ranks=st.sampled_from([1, 2, 5]))
+def test_random_schema_documents_only_raise_config_error(case, flat, ranks):
+    """Documents of random schema keys (of every case) with random values of random
+    types, under a random case name: a Config that passes the checks before a run,
+    or one clean ConfigError."""
+    doc = {"case": case, **_nest(flat)}
+    try:
+        cfg = config_from_dict(doc, source="doc.toml")
+    except ConfigError as e:
+        assert e.message.startswith("doc.toml: ") and "\n" not in e.message
+        return
+    _check_accepted(cfg, ranks)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(text=st.one_of(
+    st.text(max_size=200),
+    st.binary(max_size=200).map(lambda b: b.decode("latin-1")),
+    st.builds(lambda case, flat: dumps_toml({"case": case, **_nest(flat)}),
+              st.one_of(st.sampled_from(list(CASES)), st.text(max_size=8)),
+              st.dictionaries(st.sampled_from(_DOC_KEYS),
+                              st.one_of(_numbers, st.booleans(), st.text(max_size=5),
+                                        st.lists(st.floats(allow_nan=False), max_size=4)),
+                              max_size=6))),
+    raw=st.binary(max_size=64))
+def test_random_toml_files_only_raise_config_error(text, raw):
+    """Random files given as CASE (text, bytes that are not UTF-8, TOML of random
+    schema keys): a Config or one clean ConfigError naming the file."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "random.toml"
+        path.write_bytes(text.encode("utf-8", "surrogatepass") + raw)
+        try:
+            cfg = load_config(str(path))
+        except ConfigError as e:
+            assert "\n" not in e.message and str(path) in e.message
+            return
+    _check_accepted(cfg)
+
+
+_log_m = st.floats(min_value=-6.0, max_value=1.0).map(lambda e: float(f"{10 ** e:.4g}"))
+
+
+def _around(value: float, lo: float, hi: float):
+    """value x 10^e, e uniform in [lo, hi], to four digits."""
+    return st.floats(min_value=lo, max_value=hi).map(lambda e: float(f"{value * 10 ** e:.4g}"))
+
+
+@st.composite
+def _plausible(draw):
+    """Overrides near the allowed ranges, where the cross-key checks and the checks
+    before a run decide (geometry against spacing, fibres, sizes, ranks)."""
+    case = draw(st.sampled_from(list(CASES)))
+    base = load_config(case)
+    sets = [f"spacing_m={draw(_around(base.spacing_m, -2.5, 0.5))!r}",
+            f"parallel.axis={draw(st.integers(0, 2))}"]
+    for p in CASES[case].geometry_params:
+        if p.type is float and p.unit == "m" and draw(st.booleans()):
+            sets.append(f"{p.key}={draw(_around(base.get(p.key), -1.0, 1.0))!r}")
+    if draw(st.booleans()):
+        sets.append(f"fibres.count={draw(st.integers(0, 10 ** 7))}")
+    if draw(st.booleans()):
+        sets.append(f"fibres.volume_fraction={draw(st.floats(0.0, 0.12)):.4g}")
+    if draw(st.booleans()):
+        sets.append(f"fibres.length_m={draw(_log_m)!r}")
+    if draw(st.booleans()):
+        sets.append(f"fibres.diameter_m={draw(_log_m)!r}")
+    return case, sets, draw(st.integers(1, 1000))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(plan=_plausible())
+def test_plausible_configs_only_raise_config_error(plan):
+    """Spacings, geometry lengths, fibres and rank counts drawn across and beyond their
+    limits: every outcome is a Config that passes the checks before a run or one
+    clean ConfigError naming a key (the events count which)."""
+    case, sets, ranks = plan
+    try:
+        cfg = load_config(case, sets)
+    except ConfigError as e:
+        assert e.message and "\n" not in e.message
+        event(f"config: {e.message.split(' ')[0]}")
+        return
+    _check_accepted(cfg, ranks)
+
+
+@settings(max_examples=200, deadline=None)
+@given(name=st.text(max_size=20))
+def test_random_case_names_only_raise_config_error(name):
+    try:
+        cfg = load_config(name)
+    except ConfigError as e:
+        assert e.message and "\n" not in e.message
+        return
+    assert name in CASES and cfg.case == name
 
 
 @settings(max_examples=200, deadline=None)

@@ -112,7 +112,7 @@ def test_fibre_angles():
 
 
 @pytest.mark.parametrize("args,message", [
-    (["run", "--restart", "/nonexistent/run"], "no readable checkpoint in /nonexistent/run"),
+    (["run", "--restart", "/nonexistent/run"], "--restart /nonexistent/run: no such directory"),
     (["export-vtk", "/nonexistent/run"], "no snapshots in /nonexistent/run"),
     (["render", "/nonexistent/run"], "no snapshots in /nonexistent/run"),
     (["render", "/nonexistent/run", "--flow-direction", "1,0"], "--flow-direction '1,0': expected"),
