@@ -290,6 +290,7 @@ def test_bad_run_two_ranks(work, one_rank, two_ranks, name, args, want, env):
     if name == "--out not writable" and not work[1]:
         pytest.skip("cannot make a directory unwritable on this file system")
     r = two_ranks[name]
+    print(f"\n  2 ranks: {' '.join(args)}\n  -> {r['stderr'][0].strip()} (exit {r['status']})")
     assert r["status"] == [2, 2], (name, r)
     assert r["stderr"][1] == "" and r["stdout"] == ["", ""], (name, r)
     line = _check(name, 2, r["stdout"][0], r["stderr"][0], want)
