@@ -521,3 +521,20 @@ def test_analysis_commands_on_damaged_files(real_run, tmp_path, command):
     what = "not an HDF5 file" if command[0] == "orientation" else "truncated: 2000 of the"
     line = _check(command[0], r.returncode, r.stdout, r.stderr, [f"{broken}: {what}"])
     print(f"\n  parsph {command[0]} -> {line}")
+
+
+def test_agree_tells_every_rank():
+    """The verdict of rank 0 (here the only rank): its result, its ConfigError, or its
+    crash, re-raised as it was."""
+    from mpi4py import MPI
+
+    assert preflight.agree(MPI.COMM_SELF, lambda: {"particles": 3}) == {"particles": 3}
+
+    def refuse():
+        raise ConfigError("x = 1: must be 2", "x")
+
+    with pytest.raises(ConfigError, match=r"^x = 1: must be 2$") as e:
+        preflight.agree(MPI.COMM_SELF, refuse)
+    assert e.value.key == "x"
+    with pytest.raises(ZeroDivisionError):
+        preflight.agree(MPI.COMM_SELF, lambda: 1 / 0)
