@@ -890,6 +890,8 @@ def _read_toml(path: str) -> dict[str, Any]:
         if m:
             raise ConfigError(f"{path}, at the end: invalid TOML: {msg[:m.start()]}") from None
         raise ConfigError(f"{path}: invalid TOML: {msg}") from None
+    except ValueError as e:  # a name open() refuses: one with a NUL byte
+        raise ConfigError(f"cannot read config file {path!r}: not a file name ({e})") from None
 
 
 def _is_path(arg: str) -> bool:
