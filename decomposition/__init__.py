@@ -8,11 +8,12 @@ from .distributor import Distributor
 from .halo import Halo
 from .migration import migrate
 from .particles import GROUP, ID, NO_GROUP, ParticleSet
-from .reduce import global_count, global_dot, global_max, global_min, global_norm, global_sum
+from .reduce import (global_count, global_dot, global_max, global_min, global_norm, global_rows,
+                     global_sum)
 from .slabs import Slabs, imbalance
 
 __all__ = [
     "Box", "CGResult", "cg", "Distributor", "Halo", "migrate", "ParticleSet", "ID", "GROUP",
     "NO_GROUP", "global_count", "global_dot", "global_max", "global_min", "global_norm",
-    "global_sum", "Slabs", "imbalance",
+    "global_rows", "global_sum", "Slabs", "imbalance",
 ]

@@ -111,6 +111,10 @@ class Distributor:
     def min(self, data, empty: float = np.inf) -> float:
         return reduce.global_min(self.comm, data, empty)
 
+    def rows(self, x) -> np.ndarray:
+        """Every rank's small array ``x``, stacked in rank order (one Allgather)."""
+        return reduce.global_rows(self.comm, x)
+
     def dot(self, a: np.ndarray, b: np.ndarray) -> float:
         return reduce.global_dot(self.comm, a, b)
 

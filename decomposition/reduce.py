@@ -55,3 +55,13 @@ def global_dot(comm: MPI.Comm, a: np.ndarray, b: np.ndarray) -> float:
 def global_norm(comm: MPI.Comm, a: np.ndarray) -> float:
     """Euclidean norm of a distributed vector."""
     return float(np.sqrt(global_dot(comm, a, a)))
+
+
+def global_rows(comm: MPI.Comm, x) -> np.ndarray:
+    """Every rank's ``x`` (a small array of the same shape and dtype on every rank),
+    stacked in rank order: shape ``(size, *x.shape)``. One Allgather, so several
+    sums and maxima (and which rank holds what) come out of a single collective."""
+    a = np.ascontiguousarray(x)
+    out = np.empty((comm.size, *a.shape), dtype=a.dtype)
+    comm.Allgather(a, out)
+    return out

@@ -19,6 +19,13 @@ the ``parsph`` console script. Every rank parses and validates the same input, s
 value fails on all of them at once: rank 0 prints one line ``parsph: error: <message>``
 to stderr, every rank exits with status 2, and MPI is finalised normally (no MPI_Abort).
 
+A run that goes wrong (:mod:`parsph.health`: NaN, a runaway speed, a CG that does not
+converge, a particle through a wall, a fibre off its length, particles lost) stops on
+every rank after the same step, keeps the state before that step in DIR/checkpoint.h5
+and exits with status 3; a SIGTERM makes it finish the step, write the checkpoint and
+exit with status 4; either way rank 0 prints one message. An unexpected exception on
+some rank is printed by that rank, and MPI_Abort stops all of them (status 1).
+
 The analysis commands (``orientation``, ``section-image``) run on rank 0 alone (the
 other ranks wait for its exit status): they print the orientation factors by name, or
 with ``--json`` one JSON object with the same names (:mod:`parsph.orientation_report`).
@@ -41,8 +48,14 @@ from .config import CASES, ConfigError, load_config, parse_value
 
 #: Exit status for a bad command line or configuration (as argparse uses).
 EXIT_USAGE = 2
-#: Exit status for a run that stopped because it went wrong (parsph.health).
+#: Exit status for a run that stopped because it went wrong (parsph.health); the last
+#: good state is in DIR/checkpoint.h5.
 EXIT_RUN_FAILED = 3
+#: Exit status for a run stopped by SIGTERM after writing its checkpoint (parsph.interrupt).
+EXIT_INTERRUPTED = 4
+#: Exit status for an unexpected error (a bug, or a failing disk) on some rank: that rank
+#: prints it and MPI_Abort stops every rank (the last checkpoint written is kept).
+EXIT_INTERNAL_ERROR = 1
 
 
 class _SerialComm:
@@ -214,7 +227,7 @@ def _simulate(cfg, out_dir: Path, comm, restart: bool = False) -> int:
     with one message from rank 0 and a non-zero status on all ranks."""
     simulation = importlib.import_module("parsph.simulation")
     from .fibres import FibrePlacementError
-    from .health import RunFailure
+    from .health import RunFailure, RunInterrupted
 
     try:
         simulation.run(cfg, out_dir, comm, restart=restart)
@@ -226,6 +239,11 @@ def _simulate(cfg, out_dir: Path, comm, restart: bool = False) -> int:
         if comm.Get_rank() == 0:
             print(f"parsph: run failed: {e}", file=sys.stderr, flush=True)
         return EXIT_RUN_FAILED
+    except RunInterrupted as e:
+        # every rank stops after the same step (the stop flags are combined)
+        if comm.Get_rank() == 0:
+            print(f"parsph: {e}", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
     return 0
 
 
@@ -417,7 +435,26 @@ def main(argv: list[str] | None = None) -> int:
         if not quiet:
             parser.print_help(sys.stderr)
         return EXIT_USAGE
-    return _COMMANDS[args.command](args, comm)
+    try:
+        return _COMMANDS[args.command](args, comm)
+    except (Exception, KeyboardInterrupt) as e:
+        if comm.Get_size() == 1:
+            raise
+        _abort(comm, e)
+
+
+def _abort(comm, error: BaseException) -> None:
+    """An error met by some ranks only (the others may be waiting in a collective for
+    ever): this rank prints it with its traceback, then MPI_Abort stops every rank."""
+    import traceback
+
+    rank, size = comm.Get_rank(), comm.Get_size()
+    trace = "".join(traceback.format_exception(type(error), error, error.__traceback__))
+    print(f"{trace}parsph: internal error on rank {rank} of {size}: {type(error).__name__}: "
+          f"{error}; stopping every rank (MPI_Abort); the last checkpoint written is kept",
+          file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    comm.Abort(EXIT_INTERNAL_ERROR)
 
 
 def _finalize_mpi() -> None:

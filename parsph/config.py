@@ -1110,9 +1110,9 @@ def _check_shear_fibre(cfg: Any) -> str | None:
     coarse = check_resolution(cfg, ["half_width_m"], particles_across=5)
     if coarse:
         return coarse
-    if f.count or f.volume_fraction:
-        return (f"fibres.count = {f.count}, fibres.volume_fraction = {_show(f.volume_fraction)}: "
-                f"the shear-fibre case places its own five fibres; leave both at 0")
+    if f.volume_fraction:
+        return (f"fibres.volume_fraction = {_show(f.volume_fraction)}: the shear-fibre case "
+                f"places its own five fibres; leave it at 0 (fibres.count adds random ones)")
     if not f.length_m < g.half_width_m:
         return (f"fibres.length_m = {_show(f.length_m)}: must be shorter than "
                 f"geometry.half_width_m = {_show(g.half_width_m)} (the fibres turn between the plates)")

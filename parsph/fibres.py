@@ -131,7 +131,9 @@ def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: B
     ``box`` gives the periodic axes (the fluid continues across them).
 
     Returns new fields with ``group`` (fibre id 0..count-1, -1 elsewhere), ``kind``
-    ``FIBRE_END`` on the ends, and the end masses of :func:`end_mass`.
+    ``FIBRE_END`` on the ends, and the end masses of :func:`end_mass`. Fields that hold
+    fibres already keep them: the new fibres take the next ids, keep clear of the old
+    ends by half a spacing too, and only the new ends get the end mass.
     """
     x = fields["x"].copy()
     kind = fields["kind"].copy()
@@ -147,7 +149,9 @@ def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: B
         raise FibrePlacementError(f"{count} fibres need {2 * count} fluid particles as ends; "
                                   f"the case has {len(fluid_idx)}")
     given = midpoints is not None
-    taken = np.zeros(len(x), bool)
+    existing = kind == FIBRE_END
+    first = int(group.max()) + 1 if np.any(group >= 0) else 0
+    taken = existing.copy()
     placed, draws = 0, 0
     while placed < count:
         if given:
@@ -174,7 +178,7 @@ def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: B
             for e in (f, f + k):
                 free = near[e][~taken[near[e]]] if ok[e] else near[e][:0]
                 site.append(free[0] if len(free) else -1)
-            if min(site) >= 0 and placed:
+            if min(site) >= 0 and taken.any():
                 # not on top of an end placed before (the sites are lattice particles,
                 # but the ends moved onto exact positions)
                 sep = ends[[f, f + k], None, :] - x[taken][None]
@@ -192,9 +196,9 @@ def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: B
             x[site] = ends[[f, f + k]]
             taken[site] = True
             kind[site] = FIBRE_END
-            group[site] = placed
+            group[site] = first + placed
             placed += 1
-    ends = np.flatnonzero(kind == FIBRE_END)
+    ends = np.flatnonzero(taken & ~existing)
     m[ends] = end_mass(cfg, m[ends], fields["rho"][ends])
     rho = fields["rho"].copy()
     rho[ends] = m[ends] / fields["vol"][ends]
@@ -244,13 +248,18 @@ def hold_length(x: np.ndarray, v: np.ndarray, groups: np.ndarray, ids: np.ndarra
     return float(np.abs(L / length - 1.0).max())
 
 
+def length_errors(x: np.ndarray, groups: np.ndarray, ids: np.ndarray, length: float,
+                  box: Box) -> tuple[np.ndarray, np.ndarray]:
+    """The local fibres' ids and their |L - L0| / L0 (minimum image on periodic axes)."""
+    labels, a, b = fibre_pairs(groups, ids)
+    L = np.linalg.norm(box.minimum_image(x[b] - x[a]), axis=1)
+    return labels, np.abs(L / length - 1.0)
+
+
 def length_error(x: np.ndarray, groups: np.ndarray, ids: np.ndarray, length: float, box: Box) -> float:
     """The largest |L - L0| / L0 over the local fibres (0 with none)."""
-    _, a, b = fibre_pairs(groups, ids)
-    if len(a) == 0:
-        return 0.0
-    L = np.linalg.norm(box.minimum_image(x[b] - x[a]), axis=1)
-    return float(np.abs(L / length - 1.0).max())
+    _, err = length_errors(x, groups, ids, length, box)
+    return float(err.max()) if len(err) else 0.0
 
 
 def directions(x: np.ndarray, groups: np.ndarray, ids: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray]:

@@ -107,7 +107,14 @@ class StepReport:
 
 
 class CGFailure(RuntimeError):
-    pass
+    """A CG solve of the step did not reach its tolerance within ``solver.cg_maxiter``.
+    Raised on every rank alike: the convergence test is on global norms, so every rank
+    leaves the solve at the same iteration with the same verdict."""
+
+    def __init__(self, solver: str, iterations: int, residual: float):
+        self.solver, self.iterations, self.residual = solver, int(iterations), float(residual)
+        super().__init__(f"{solver} CG did not converge in {self.iterations} iterations "
+                         f"(relative residual {self.residual:.2e})")
 
 
 def _lattice(h_over_dx: float) -> np.ndarray:
@@ -333,8 +340,7 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
     res = dist.cg(matvec, rhs, precond=(1.0 / diag)[:, None], x0=x0,
                   rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
     if not res.converged:
-        raise CGFailure(f"viscous CG did not converge in {res.iterations} iterations "
-                        f"(relative residual {res.residual:.2e})")
+        raise CGFailure("viscous", res.iterations, res.residual)
     return res.x, res
 
 
@@ -382,8 +388,7 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
         res = dist.cg(matvec, rhs, precond=1.0 / diag, x0=np.where(unknown, x0, 0.0),
                       rtol=ph.pressure_rtol, maxiter=ph.cg_maxiter)
         if not res.converged:
-            raise CGFailure(f"pressure CG did not converge in {res.iterations} iterations "
-                            f"(relative residual {res.residual:.2e})")
+            raise CGFailure("pressure", res.iterations, res.residual)
         p = res.x
         if closed:
             p = np.where(unknown, p - dist.sum(p[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)

@@ -15,10 +15,12 @@ from . import checkpoint
 from . import operators as op
 from .cases import BUILDERS
 from .checkpoint import Checkpointer, RunState, run_stream
-from .fibres import fibre_count, length_error, place_fibres
+from .faults import Fault
+from .fibres import fibre_count, place_fibres
 from .h5io import code_version
-from .health import check_step, speed_limit
-from .isph import Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
+from .health import HealthCheck, RunFailure, RunInterrupted, speed_limit
+from .interrupt import StopRequest
+from .isph import CGFailure, Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
 from .kinds import FIBRE_END, FLUID, WALL
 from .neighbours import build_neighbours
 from .progress import LOG_NAME, Progress
@@ -75,6 +77,16 @@ def initial_particles(cfg, comm):
     ps, _ = dist.rebalance(ps, work(ps), force=True)
     return case, dist, ps, n
 
+
+#: steps between two looks at the load balance (the slabs are recut when it is off by
+#: more than parallel.rebalance_threshold)
+REBALANCE_EVERY = 20
+#: the per-step record of the health checks in summary.json (kept over restarts):
+#: steps checked, the largest fibre length error after a step and the largest mass
+#: drift, fibres that changed rank in a step, recuts of the slabs; and the stretch a
+#: fibre gets in one step before its length constraint
+RECORD_KEYS = ("invariant_checks", "fibre_length_error_max", "mass_drift_max",
+               "fibre_slab_crossings", "rebalances", "fibre_stretch_per_step_max")
 
 #: the cost of a wall particle in a step relative to a fluid one (walls join the
 #: neighbour search but carry no viscous unknowns and light pressure rows)
@@ -162,51 +174,89 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
 
     if not restart:
         snapshot()
-    n_fibres = state.dist.count(int(np.sum(state.ps["kind"] == FIBRE_END))) // 2
-    state.extra.setdefault("fibre_stretch_per_step_max", 0.0)
-    state.extra.setdefault("fibre_length_error_max", 0.0)
     wall_speed = case.lift_speed(cfg) if hasattr(case, "lift_speed") else 0.0
     wall_speed = max(wall_speed, state.dist.max(np.sqrt((state.ps["v"] ** 2).sum(axis=1)), empty=0.0))
-    limit = speed_limit(ph.gravity, state.dist.box, wall_speed)
-    while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
-                                                       or state.steps < cfg.solver.max_steps):
-        if hasattr(case, "wall_velocity"):
-            case.wall_velocity(state.ps, state.t, cfg)
-        left = cfg.end_time_s - state.t
-        if hasattr(case, "max_step"):
-            left = min(left, case.max_step(state.t, cfg))
-        dt = time_step(state.ps, state.dist, ph, left)
-        state.ps, rep = step(state.ps, state.dist, ph, dt)
-        state.t += dt
-        state.steps += 1
-        check_step(rep, state.t, state.steps, limit)
-        if hasattr(case, "history"):
-            state.history.append((state.t, case.history(state.ps, state.dist, cfg)))
-        if n_fibres:
-            # the stretch the flow gives a fibre in one step, and what is left after the
-            # constraint (and the migration): relative to L0
-            x = state.extra
+    health = HealthCheck(state.dist, state.ps, state.extra.get("health_reference"),
+                         speed_limit(ph.gravity, state.dist.box, wall_speed), 2.0 * ph.h,
+                         cfg.fibres.length_m, ph.cg_maxiter)
+    x = state.extra
+    x["health_reference"] = health.reference
+    for key in RECORD_KEYS:
+        x.setdefault(key, 0)
+    fault = Fault.from_env()
+    health_s = 0.0  # wall seconds in the checks, this rank, this run segment
+    with StopRequest() as stop:
+        while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
+                                                           or state.steps < cfg.solver.max_steps):
+            if hasattr(case, "wall_velocity"):
+                case.wall_velocity(state.ps, state.t, cfg)
+            left = cfg.end_time_s - state.t
+            if hasattr(case, "max_step"):
+                left = min(left, case.max_step(state.t, cfg))
+            dt = time_step(state.ps, state.dist, ph, left)
+            # the last good state: the step builds new arrays (and a new set), so a
+            # shallow copy of the set keeps the state before the step
+            before = ParticleSet(dict(state.ps.items()))
+            t_new, steps_new = state.t + dt, state.steps + 1
+            cg_failure = None
+            try:
+                ps, rep = step(state.ps, state.dist, ph, dt)
+            except CGFailure as e:  # raised on every rank alike
+                ps, rep, cg_failure = before, None, e
+            if fault is not None:
+                ps, injected = fault.inject(ps, comm.rank, steps_new, state.dist.box, 2.0 * ph.h,
+                                            cfg.fibres.length_m, ph.cg_maxiter)
+                cg_failure = cg_failure or injected
+            t_check = time.perf_counter()
+            verdict = health.check(ps, before, rep, t_new, steps_new, cg_failure, stop.requested)
+            health_s += time.perf_counter() - t_check
+            if verdict.failed:
+                state.ps = before
+                save()
+                message = (f"{verdict.message(steps_new, t_new)}. The last good state (step "
+                           f"{state.steps}, t = {state.t:.6g} s) is in "
+                           f"{out / checkpoint.CHECKPOINT_NAME}: 'parsph run --restart {out} "
+                           f"--set KEY=VALUE' continues from it")
+                progress.say(f"[parsph] run failed: {message}", terminal=False)
+                raise RunFailure(message)
+            state.ps, state.t, state.steps = ps, t_new, steps_new
+            x["invariant_checks"] += 1
+            x["fibre_length_error_max"] = max(x["fibre_length_error_max"], verdict.length_error)
+            x["mass_drift_max"] = max(x["mass_drift_max"], verdict.mass_drift)
+            x["fibre_slab_crossings"] += verdict.fibre_arrivals
+            if hasattr(case, "history"):
+                state.history.append((state.t, case.history(state.ps, state.dist, cfg)))
+            # the stretch the flow gives a fibre in one step, before the constraint,
+            # relative to L0
             x["fibre_stretch_per_step_max"] = max(x["fibre_stretch_per_step_max"], rep.fibre_stretch)
-            x["fibre_length_error_max"] = max(x["fibre_length_error_max"], state.dist.max(np.array([
-                length_error(state.ps["x"], state.ps.groups, state.ps.ids, cfg.fibres.length_m,
-                             state.dist.box)])))
-        state.p_iters.append(rep.pressure_iterations)
-        state.v_iters.append(rep.viscous_iterations)
-        if state.steps % 20 == 0:
-            state.ps, _ = state.dist.rebalance(state.ps, work(state.ps))
-        progress.step(state.t, state.steps, dt, rep.pressure_iterations, rep.viscous_iterations,
-                      rep.max_speed, force=state.steps == 1)
-        if series.due(state.t):
-            snapshot()
-        if checkpoints.due(state.t):
-            save()
-        if hasattr(case, "done") and case.done(state.history, cfg):
-            break
+            state.p_iters.append(rep.pressure_iterations)
+            state.v_iters.append(rep.viscous_iterations)
+            if state.steps % REBALANCE_EVERY == 0:
+                state.ps, moved = state.dist.rebalance(state.ps, work(state.ps))
+                x["rebalances"] += int(moved)
+            progress.step(state.t, state.steps, dt, rep.pressure_iterations, rep.viscous_iterations,
+                          rep.max_speed, force=state.steps == 1)
+            if series.due(state.t):
+                snapshot()
+            if checkpoints.due(state.t):
+                save()
+            if verdict.stop:
+                if checkpoints.last_step != state.steps:
+                    save()
+                message = (f"stopped by SIGTERM after step {state.steps}, t = {state.t:.6g} s; "
+                           f"the checkpoint {out / checkpoint.CHECKPOINT_NAME} holds this state: "
+                           f"'parsph run --restart {out}' continues the run")
+                progress.say(f"[parsph] {message}", terminal=False)
+                raise RunInterrupted(message)
+            if hasattr(case, "done") and case.done(state.history, cfg):
+                break
     if series.last_step != state.steps:
         snapshot()
     if checkpoints.last_step != state.steps:
         save()
-    summary = summarise(cfg, state, ph, version, series.index, snapshot_s)
+    summary = summarise(cfg, state, ph, version, series.index, snapshot_s,
+                        health_s=state.dist.max(np.array([health_s])),
+                        segment_s=comm.allreduce(time.perf_counter() - t_wall0, op=MPI.MAX))
     if comm.rank == 0:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     progress.say(result_lines(summary, out))
@@ -240,8 +290,10 @@ def orientation_summary(ps: ParticleSet, dist: Distributor) -> dict:
 
 
 def summarise(cfg, state: RunState, ph: Physics, version: str, snapshots: int,
-              snapshot_s: list) -> dict:
-    """The run's summary.json: size and cost, the output, then the case's metrics."""
+              snapshot_s: list, health_s: float = 0.0, segment_s: float = 0.0) -> dict:
+    """The run's summary.json: size and cost, the output, the record of the health
+    checks (``health_s`` of the ``segment_s`` wall seconds of this run segment went into
+    them), then the case's metrics."""
     ps, dist, n_total = state.ps, state.dist, state.n_total
     wall = state.wall_s
     p_iters, v_iters = state.p_iters, state.v_iters
@@ -268,9 +320,13 @@ def summarise(cfg, state: RunState, ph: Physics, version: str, snapshots: int,
     if snapshot_s:
         summary["snapshot_bytes_per_particle"] = snapshot_s[-1][0] / n_total
         summary["snapshot_write_s_median"] = float(np.median([s for _, s in snapshot_s]))
+    summary.update({k: state.extra.get(k, 0) for k in ("invariant_checks", "mass_drift_max",
+                                                       "rebalances")})
+    summary["health_check_s"] = health_s
+    summary["health_check_share"] = health_s / segment_s if segment_s > 0 else 0.0
     if summary["fibres"]:
-        summary.update({k: state.extra[k] for k in ("fibre_stretch_per_step_max", "fibre_length_error_max")
-                        if k in state.extra})
+        summary.update({k: state.extra[k] for k in ("fibre_stretch_per_step_max", "fibre_length_error_max",
+                                                    "fibre_slab_crossings") if k in state.extra})
         summary["orientation"] = orientation_summary(ps, dist)
     summary.update(BUILDERS[cfg.case].metrics(ps, dist, cfg, state.history))
     summary["config"] = cfg.to_dict()

@@ -9,6 +9,9 @@ a rigid rod of infinite aspect ratio (Jeffery 1922, xi = 1; REFERENCES.md):
 towards the flow, never tumbling. The case places one fibre per angle of
 ``FIBRE_ANGLES_DEG``, their midpoints spread along the channel at y = -+ MIDPOINT_OFFSET
 H so that they drift along x at -+gdot y and cross the slab faces as they turn.
+``fibres.count`` adds that many fibres at random places and directions (fibre ids 5
+on): a suspension that keeps crossing the slab faces; the angle metrics stay those of
+the five reference fibres.
 """
 from __future__ import annotations
 
@@ -43,26 +46,35 @@ def setup(cfg):
     p = np.stack([np.cos(phi), np.sin(phi), np.zeros(n)], axis=1)
     fields = place_fibres(fields, cfg, n, np.random.default_rng(cfg.seed), box, midpoints=mid,
                           directions=p)
+    if cfg.fibres.count > 0:
+        fields = place_fibres(fields, cfg, cfg.fibres.count, np.random.default_rng(cfg.seed), box)
     return box, fields
+
+
+def _reference(ps, dist) -> tuple[np.ndarray, np.ndarray]:
+    """The local reference fibres (ids below len(FIBRE_ANGLES_DEG)) and their directions."""
+    ids, p = directions(ps["x"], ps.groups, ps.ids, dist.box)
+    keep = ids < len(FIBRE_ANGLES_DEG)
+    return ids[keep], p[keep]
 
 
 def angles(ps, dist, cfg) -> np.ndarray:
     """phi of every fibre (by fibre id), radians in [0, pi): the angle of its axis
     (unsigned) from the flow direction in the plane of shear."""
-    ids, p = directions(ps["x"], ps.groups, ps.ids, dist.box)
+    ids, p = _reference(ps, dist)
     out = np.zeros(len(FIBRE_ANGLES_DEG))
     out[ids] = np.mod(np.arctan2(p[:, 1], p[:, 0]), np.pi)
     return dist.sum(out)
 
 
 def out_of_plane(ps, dist) -> float:
-    _, p = directions(ps["x"], ps.groups, ps.ids, dist.box)
+    _, p = _reference(ps, dist)
     return dist.max(np.abs(p[:, 2]), empty=0.0)
 
 
 def owners(ps, dist) -> np.ndarray:
     """The rank that owns each fibre (by fibre id)."""
-    ids, _ = directions(ps["x"], ps.groups, ps.ids, dist.box)
+    ids, _ = _reference(ps, dist)
     out = np.zeros(len(FIBRE_ANGLES_DEG))
     out[ids] = dist.rank
     return dist.sum(out)
