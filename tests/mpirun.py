@@ -28,11 +28,12 @@ def test_env() -> dict[str, str]:
     return env
 
 
-def run_command(cmd: list[str], timeout: float = 60.0, cwd=None) -> subprocess.CompletedProcess:
-    """Run ``cmd`` in its own process group and return what it did; on a timeout kill
-    the whole group (every rank) and fail."""
+def run_command(cmd: list[str], timeout: float = 60.0, cwd=None,
+                env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """Run ``cmd`` in its own process group (with ``env`` added to :func:`test_env`) and
+    return what it did; on a timeout kill the whole group (every rank) and fail."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=test_env(), cwd=cwd, start_new_session=True)
+                            env={**test_env(), **(env or {})}, cwd=cwd, start_new_session=True)
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
