@@ -84,6 +84,43 @@ def test_placement_repeats_with_the_seed():
     assert not np.array_equal(one["group"], other["group"])
 
 
+def test_fibres_added_to_fields_with_fibres_keep_the_old_ones():
+    """New fibres take the next ids, keep half a spacing from the old ends and only the
+    new ends get the end mass; the old fibres are unchanged."""
+    cfg = _cfg("spacing_m=0.01", "fibres.length_m=0.05")
+    old = place_fibres(_cube(0.2, 0.01), cfg, 10, np.random.default_rng(5))
+    both = place_fibres(old, cfg, 15, np.random.default_rng(6))
+    was = old["group"] >= 0
+    for k in ("x", "m", "rho", "kind", "group"):
+        np.testing.assert_array_equal(both[k][was], old[k][was])
+    new = (both["group"] >= 0) & ~was
+    assert sorted(set(both["group"][new])) == list(range(10, 25))
+    assert np.bincount(both["group"][new])[10:].tolist() == [2] * 15
+    matrix = 2400.0 * 0.01 ** 3
+    np.testing.assert_allclose(both["m"][new], end_mass(cfg, matrix, 2400.0))
+    assert np.all(both["m"][both["group"] < 0] == matrix)
+    gap = np.linalg.norm(both["x"][new][:, None] - both["x"][was][None], axis=-1).min()
+    assert gap >= 0.5 * 0.01
+    a, b = _ends({"group": both["group"], "id": both["id"], "x": both["x"]})
+    np.testing.assert_allclose(np.linalg.norm(b - a, axis=1), 0.05, rtol=1e-12)
+
+
+def test_shear_fibre_count_adds_random_fibres_to_the_reference_five():
+    """fibres.count adds random fibres (ids 5 on) to the case's five; the five stay as
+    they were."""
+    from parsph.cases import BUILDERS
+
+    five = BUILDERS["shear-fibre"].setup(load_config("shear-fibre", ["spacing_m=0.008",
+                                                                     "geometry.depth_m=0.048"]))[1]
+    more = BUILDERS["shear-fibre"].setup(load_config("shear-fibre", [
+        "spacing_m=0.008", "geometry.depth_m=0.048", "fibres.count=12"]))[1]
+    assert int(five["group"].max()) == 4 and int(more["group"].max()) == 16
+    ref = (more["group"] >= 0) & (more["group"] < 5)
+    np.testing.assert_array_equal(ref, five["group"] >= 0)
+    np.testing.assert_array_equal(more["x"][ref], five["x"][ref])
+    assert np.bincount(more["group"][more["group"] >= 0]).tolist() == [2] * 17
+
+
 def test_fibres_that_do_not_fit_get_a_clear_error():
     cfg = _cfg("spacing_m=0.01", "fibres.length_m=0.3")
     with pytest.raises(FibrePlacementError, match="too small or too thin"):
