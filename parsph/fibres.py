@@ -112,6 +112,27 @@ def _end_sites(ends: np.ndarray, x: np.ndarray, fluid: np.ndarray, wall: np.ndar
     return ok, near
 
 
+def _check_wrap(length: float, box: Box | None, directions: np.ndarray | None) -> None:
+    """A fibre must span less than half of every periodic extent: its ends are found
+    from each other by the minimum image. Random directions can point anywhere; given
+    ones need it along their own extent only."""
+    if box is None:
+        return
+    for axis, periodic in enumerate(box.periodic):
+        span = box.hi[axis] - box.lo[axis]
+        if directions is None:
+            reach = length
+        else:
+            p = directions / np.linalg.norm(directions, axis=1)[:, None]
+            reach = float(np.abs(length * p[:, axis]).max(initial=0.0))
+        if periodic and not reach < 0.5 * span:
+            raise FibrePlacementError(
+                f"fibres.length_m = {length} m: a fibre {'in any direction ' if directions is None else ''}"
+                f"spans {reach:.4g} m along {'xyz'[axis]}, not less than half the periodic extent "
+                f"{span:.4g} m there (its two ends would be ambiguous across the wrap); make the "
+                f"domain longer along {'xyz'[axis]} or the fibres shorter")
+
+
 def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: Box | None = None,
                  midpoints: np.ndarray | None = None,
                  directions: np.ndarray | None = None) -> dict:
@@ -149,6 +170,7 @@ def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: B
         raise FibrePlacementError(f"{count} fibres need {2 * count} fluid particles as ends; "
                                   f"the case has {len(fluid_idx)}")
     given = midpoints is not None
+    _check_wrap(L0, box, None if not given else np.asarray(directions, float).reshape(count, 3))
     existing = kind == FIBRE_END
     first = int(group.max()) + 1 if np.any(group >= 0) else 0
     taken = existing.copy()

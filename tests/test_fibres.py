@@ -111,14 +111,27 @@ def test_shear_fibre_count_adds_random_fibres_to_the_reference_five():
     from parsph.cases import BUILDERS
 
     five = BUILDERS["shear-fibre"].setup(load_config("shear-fibre", ["spacing_m=0.008",
-                                                                     "geometry.depth_m=0.048"]))[1]
+                                                                     "geometry.depth_m=0.064"]))[1]
     more = BUILDERS["shear-fibre"].setup(load_config("shear-fibre", [
-        "spacing_m=0.008", "geometry.depth_m=0.048", "fibres.count=12"]))[1]
+        "spacing_m=0.008", "geometry.depth_m=0.064", "fibres.count=12"]))[1]
     assert int(five["group"].max()) == 4 and int(more["group"].max()) == 16
     ref = (more["group"] >= 0) & (more["group"] < 5)
     np.testing.assert_array_equal(ref, five["group"] >= 0)
     np.testing.assert_array_equal(more["x"][ref], five["x"][ref])
     assert np.bincount(more["group"][more["group"] >= 0]).tolist() == [2] * 17
+
+
+def test_fibres_longer_than_half_a_periodic_extent_are_refused():
+    """The ends of a fibre are found from each other by the minimum image: a fibre must
+    span less than half of each periodic extent (the shear-fibre channel at 8 mm is
+    48 mm deep along z: its five fibres lie in x-y, random 30 mm ones may not)."""
+    from parsph.cases import BUILDERS
+
+    cfg = load_config("shear-fibre", ["spacing_m=0.008", "geometry.depth_m=0.048", "fibres.count=3"])
+    with pytest.raises(FibrePlacementError, match="spans 0.03 m along z, not less than half the "
+                                                  "periodic extent 0.048 m"):
+        BUILDERS["shear-fibre"].setup(cfg)
+    BUILDERS["shear-fibre"].setup(load_config("shear-fibre", ["spacing_m=0.008", "geometry.depth_m=0.048"]))
 
 
 def test_fibres_that_do_not_fit_get_a_clear_error():
