@@ -124,8 +124,18 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
     XDMF series every ``output.interval_s``, checkpoints every
     ``output.checkpoint_interval_s`` and at the end, ``run.log``, ``summary.json`` and
     ``final_state.h5``. With ``restart``, continue from ``out/checkpoint.h5`` (on any
-    rank count). Returns the summary (on every rank)."""
-    out = Path(out)
+    rank count). Returns the summary (on every rank).
+
+    After every step the health checks (:mod:`parsph.health`) may stop the run: then
+    ``checkpoint.h5`` holds the state before that step and RunFailure is raised on
+    every rank. A SIGTERM at any moment stops the run after the step under way (the
+    first, during the set-up) with a checkpoint of it, raising RunInterrupted; during
+    the final output it is ignored."""
+    with StopRequest() as stop:
+        return _run(cfg, Path(out), comm, restart, stop)
+
+
+def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest) -> dict:
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     comm.Barrier()
@@ -185,71 +195,70 @@ def run(cfg, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, restart: bool = False) 
         x.setdefault(key, 0)
     fault = Fault.from_env()
     health_s = 0.0  # wall seconds in the checks, this rank, this run segment
-    with StopRequest() as stop:
-        while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
-                                                           or state.steps < cfg.solver.max_steps):
-            if hasattr(case, "wall_velocity"):
-                case.wall_velocity(state.ps, state.t, cfg)
-            left = cfg.end_time_s - state.t
-            if hasattr(case, "max_step"):
-                left = min(left, case.max_step(state.t, cfg))
-            dt = time_step(state.ps, state.dist, ph, left)
-            # the last good state: the step builds new arrays (and a new set), so a
-            # shallow copy of the set keeps the state before the step
-            before = ParticleSet(dict(state.ps.items()))
-            t_new, steps_new = state.t + dt, state.steps + 1
-            cg_failure = None
-            try:
-                ps, rep = step(state.ps, state.dist, ph, dt)
-            except CGFailure as e:  # raised on every rank alike
-                ps, rep, cg_failure = before, None, e
-            if fault is not None:
-                ps, injected = fault.inject(ps, comm.rank, steps_new, state.dist.box, 2.0 * ph.h,
-                                            cfg.fibres.length_m, ph.cg_maxiter)
-                cg_failure = cg_failure or injected
-            t_check = time.perf_counter()
-            verdict = health.check(ps, before, rep, t_new, steps_new, cg_failure, stop.requested)
-            health_s += time.perf_counter() - t_check
-            if verdict.failed:
-                state.ps = before
+    while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
+                                                       or state.steps < cfg.solver.max_steps):
+        if hasattr(case, "wall_velocity"):
+            case.wall_velocity(state.ps, state.t, cfg)
+        left = cfg.end_time_s - state.t
+        if hasattr(case, "max_step"):
+            left = min(left, case.max_step(state.t, cfg))
+        dt = time_step(state.ps, state.dist, ph, left)
+        # the last good state: the step builds new arrays (and a new set), so a
+        # shallow copy of the set keeps the state before the step
+        before = ParticleSet(dict(state.ps.items()))
+        t_new, steps_new = state.t + dt, state.steps + 1
+        cg_failure = None
+        try:
+            ps, rep = step(state.ps, state.dist, ph, dt)
+        except CGFailure as e:  # raised on every rank alike
+            ps, rep, cg_failure = before, None, e
+        if fault is not None:
+            ps, injected = fault.inject(ps, comm.rank, steps_new, state.dist.box, 2.0 * ph.h,
+                                        cfg.fibres.length_m, ph.cg_maxiter)
+            cg_failure = cg_failure or injected
+        t_check = time.perf_counter()
+        verdict = health.check(ps, before, rep, t_new, steps_new, cg_failure, stop.requested)
+        health_s += time.perf_counter() - t_check
+        if verdict.failed:
+            state.ps = before
+            save()
+            message = (f"{verdict.message(steps_new, t_new)}. The last good state (step "
+                       f"{state.steps}, t = {state.t:.6g} s) is in "
+                       f"{out / checkpoint.CHECKPOINT_NAME}: 'parsph run --restart {out} "
+                       f"--set KEY=VALUE' continues from it")
+            progress.say(f"[parsph] run failed: {message}", terminal=False)
+            raise RunFailure(message)
+        state.ps, state.t, state.steps = ps, t_new, steps_new
+        x["invariant_checks"] += 1
+        x["fibre_length_error_max"] = max(x["fibre_length_error_max"], verdict.length_error)
+        x["mass_drift_max"] = max(x["mass_drift_max"], verdict.mass_drift)
+        x["fibre_slab_crossings"] += verdict.fibre_arrivals
+        if hasattr(case, "history"):
+            state.history.append((state.t, case.history(state.ps, state.dist, cfg)))
+        # the stretch the flow gives a fibre in one step, before the constraint,
+        # relative to L0
+        x["fibre_stretch_per_step_max"] = max(x["fibre_stretch_per_step_max"], rep.fibre_stretch)
+        state.p_iters.append(rep.pressure_iterations)
+        state.v_iters.append(rep.viscous_iterations)
+        if state.steps % REBALANCE_EVERY == 0:
+            state.ps, moved = state.dist.rebalance(state.ps, work(state.ps))
+            x["rebalances"] += int(moved)
+        progress.step(state.t, state.steps, dt, rep.pressure_iterations, rep.viscous_iterations,
+                      rep.max_speed, force=state.steps == 1)
+        if series.due(state.t):
+            snapshot()
+        if checkpoints.due(state.t):
+            save()
+        if verdict.stop:
+            if checkpoints.last_step != state.steps:
                 save()
-                message = (f"{verdict.message(steps_new, t_new)}. The last good state (step "
-                           f"{state.steps}, t = {state.t:.6g} s) is in "
-                           f"{out / checkpoint.CHECKPOINT_NAME}: 'parsph run --restart {out} "
-                           f"--set KEY=VALUE' continues from it")
-                progress.say(f"[parsph] run failed: {message}", terminal=False)
-                raise RunFailure(message)
-            state.ps, state.t, state.steps = ps, t_new, steps_new
-            x["invariant_checks"] += 1
-            x["fibre_length_error_max"] = max(x["fibre_length_error_max"], verdict.length_error)
-            x["mass_drift_max"] = max(x["mass_drift_max"], verdict.mass_drift)
-            x["fibre_slab_crossings"] += verdict.fibre_arrivals
-            if hasattr(case, "history"):
-                state.history.append((state.t, case.history(state.ps, state.dist, cfg)))
-            # the stretch the flow gives a fibre in one step, before the constraint,
-            # relative to L0
-            x["fibre_stretch_per_step_max"] = max(x["fibre_stretch_per_step_max"], rep.fibre_stretch)
-            state.p_iters.append(rep.pressure_iterations)
-            state.v_iters.append(rep.viscous_iterations)
-            if state.steps % REBALANCE_EVERY == 0:
-                state.ps, moved = state.dist.rebalance(state.ps, work(state.ps))
-                x["rebalances"] += int(moved)
-            progress.step(state.t, state.steps, dt, rep.pressure_iterations, rep.viscous_iterations,
-                          rep.max_speed, force=state.steps == 1)
-            if series.due(state.t):
-                snapshot()
-            if checkpoints.due(state.t):
-                save()
-            if verdict.stop:
-                if checkpoints.last_step != state.steps:
-                    save()
-                message = (f"stopped by SIGTERM after step {state.steps}, t = {state.t:.6g} s; "
-                           f"the checkpoint {out / checkpoint.CHECKPOINT_NAME} holds this state: "
-                           f"'parsph run --restart {out}' continues the run")
-                progress.say(f"[parsph] {message}", terminal=False)
-                raise RunInterrupted(message)
-            if hasattr(case, "done") and case.done(state.history, cfg):
-                break
+            message = (f"stopped by SIGTERM after step {state.steps}, t = {state.t:.6g} s; "
+                       f"the checkpoint {out / checkpoint.CHECKPOINT_NAME} holds this state: "
+                       f"'parsph run --restart {out}' continues the run")
+            progress.say(f"[parsph] {message}", terminal=False)
+            raise RunInterrupted(message)
+        if hasattr(case, "done") and case.done(state.history, cfg):
+            break
     if series.last_step != state.steps:
         snapshot()
     if checkpoints.last_step != state.steps:
