@@ -114,6 +114,10 @@ class Distributor:
     def concatenate(self, a: np.ndarray) -> np.ndarray:
         return reduce.global_concatenate(self.comm, a)
 
+    def rows(self, x) -> np.ndarray:
+        """Every rank's small array ``x``, stacked in rank order (one Allgather)."""
+        return reduce.global_rows(self.comm, x)
+
     def dot(self, a: np.ndarray, b: np.ndarray) -> float:
         return reduce.global_dot(self.comm, a, b)
 

@@ -62,3 +62,13 @@ def global_concatenate(comm: MPI.Comm, a: np.ndarray) -> np.ndarray:
     the fibres of a run, a few numbers per rank; it goes through pickling)."""
     parts = comm.allgather(np.ascontiguousarray(a))
     return np.concatenate(parts, axis=0)
+
+
+def global_rows(comm: MPI.Comm, x) -> np.ndarray:
+    """Every rank's ``x`` (a small array of the same shape and dtype on every rank),
+    stacked in rank order: shape ``(size, *x.shape)``. One Allgather, so several
+    sums and maxima (and which rank holds what) come out of a single collective."""
+    a = np.ascontiguousarray(x)
+    out = np.empty((comm.size, *a.shape), dtype=a.dtype)
+    comm.Allgather(a, out)
+    return out

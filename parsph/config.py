@@ -1193,9 +1193,9 @@ def _check_shear_fibre(cfg: Any) -> str | None:
     coarse = check_resolution(cfg, ["half_width_m"], particles_across=5)
     if coarse:
         return coarse
-    if f.count or f.volume_fraction:
-        return (f"fibres.count = {f.count}, fibres.volume_fraction = {_show(f.volume_fraction)}: "
-                f"the shear-fibre case places its own five fibres; leave both at 0")
+    if f.volume_fraction:
+        return (f"fibres.volume_fraction = {_show(f.volume_fraction)}: the shear-fibre case "
+                f"places its own five fibres; leave it at 0 (fibres.count adds random ones)")
     if not f.diameter_m < f.length_m:
         return (f"fibres.diameter_m = {_show(f.diameter_m)}: must be smaller than the fibre "
                 f"length fibres.length_m = {_show(f.length_m)} (a fibre is a slender rod)")

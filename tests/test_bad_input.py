@@ -121,8 +121,8 @@ BAD_RUNS = [
       "must be at least 0.00025"], {}),
     ("more fibres than particles", _new("f6", "hydrostatic", "--set", "fibres.count=5000"),
      ["fibres.count = 5000", "at most 1000 fibres"], {}),
-    ("fibres in the shear case", _new("f7", "shear-fibre", "--set", "fibres.count=3"),
-     ["fibres.count = 3", "places its own five fibres; leave both at 0"], {}),
+    ("fibres in the shear case", _new("f7", "shear-fibre", "--set", "fibres.volume_fraction=0.01"),
+     ["fibres.volume_fraction = 0.01", "places its own five fibres; leave it at 0"], {}),
     # sizes
     ("mem: spacing in mm", _new("s1", "hydrostatic", "--spacing", "1e-5"),
      ["spacing_m = 1e-05", "about 2e+12 particles", "more than this machine's"], {}),
