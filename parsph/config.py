@@ -1303,3 +1303,62 @@ register_case(
      "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
     check=_check_slump,
 )
+
+
+def _check_jring(cfg: Any) -> str | None:
+    """The slump's checks, then the ring: its bars apart, outside the cone's base, on the
+    plate, and resolved (a bar at least one spacing across, a gap of two spacings)."""
+    err = _check_slump(cfg)
+    if err:
+        return err
+    g, dx = cfg.geometry, cfg.spacing_m
+    R, d = g.ring_diameter_m / 2, g.bar_diameter_m
+    gap = 2 * R * math.sin(math.pi / g.bars) - d
+    if not gap > 0:
+        return (f"geometry.bars = {g.bars}: bars of geometry.bar_diameter_m = {_show(d)} overlap on "
+                f"the ring of geometry.ring_diameter_m = {_show(g.ring_diameter_m)} "
+                f"(clear gap {_num(gap)} m)")
+    if not R - d / 2 >= g.cone_base_diameter_m / 2 + dx:
+        return (f"geometry.ring_diameter_m = {_show(g.ring_diameter_m)}: the bars must stand a spacing "
+                f"outside the cone's base geometry.cone_base_diameter_m = {_show(g.cone_base_diameter_m)} "
+                f"(ring diameter at least {_num(g.cone_base_diameter_m + 2 * dx + d)} m)")
+    if not g.plate_diameter_m > g.ring_diameter_m + d + 8 * dx:
+        return (f"geometry.plate_diameter_m = {_show(g.plate_diameter_m)}: must exceed the ring's outer "
+                f"diameter {_num(g.ring_diameter_m + d)} m by 8 spacings")
+    if not d >= dx * (1 - 1e-9):
+        return (f"spacing_m = {_show(dx)}: too coarse for the J-ring's bars (geometry.bar_diameter_m = "
+                f"{_show(d)}, at least one particle across); must be at most {_num(d)} m")
+    if not gap >= 2 * dx * (1 - 1e-9):
+        return (f"spacing_m = {_show(dx)}: too coarse for the gaps between the J-ring's bars "
+                f"({_num(gap)} m, at least two particles across); must be at most {_num(gap / 2)} m")
+    if not g.bar_height_m >= dx:
+        return (f"geometry.bar_height_m = {_show(g.bar_height_m)}: must be at least one spacing, "
+                f"{_show(dx)} m")
+    return None
+
+
+def _jring_geometry() -> list[Param]:
+    """The slump's geometry keys and the J-ring's bars (EN 12350-12)."""
+    return _slump_geometry() + [
+        _length("ring_diameter_m", 0.3, "diameter of the circle through the bars' axes"),
+        _length("bar_diameter_m", 0.018, "diameter of a bar"),
+        _length("bar_height_m", 0.1, "height of the bars above the plate"),
+        Param("geometry.bars", int, 16, "", "number of bars, evenly spaced on the ring", min=3)]
+
+
+def _jring_mix(name: str):
+    """The J-ring of a seed mix: the defaults of its slump case, the bars added."""
+    slump = CASES[f"slump-{name}"]
+    register_case(
+        f"jring-{name}",
+        f"J-ring (EN 12350-12) of the seed's {name.replace('mix', 'Mix ')}: the slump flow "
+        f"through 16 bars of 18 mm on a 300 mm circle; SFJ, t500J, blocking step PJ",
+        _jring_geometry(),
+        dict(slump.defaults),
+        check=_check_jring,
+        fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
+    )
+
+
+_jring_mix("mix1")
+_jring_mix("mix2")

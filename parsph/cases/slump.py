@@ -48,7 +48,11 @@ def _frustum(g):
     return R0, R1, H, (R0 - R1) / H
 
 
-def setup(cfg):
+def setup(cfg, fixed_walls=None, clear=None):
+    """The box and the particle fields: the mix in the cone, the plate, the cone's shell.
+    ``fixed_walls``, (points, normals, depths), adds fixed walls standing on the plate
+    (the J-ring's bars); ``clear(points)`` is True for the cone's particles that would
+    overlap them, which the cone leaves out."""
     dx = cfg.spacing_m
     g = cfg.geometry
     R0, R1, H, s = _frustum(g)
@@ -62,6 +66,10 @@ def setup(cfg):
     plate_normal = np.tile([0.0, 0.0, 1.0], (len(plate), 1))
     plate_depth = -plate[:, 2]
     walls, normals, depths = [plate], [plate_normal], [plate_depth]
+    if fixed_walls is not None:
+        walls.append(fixed_walls[0])
+        normals.append(fixed_walls[1])
+        depths.append(fixed_walls[2])
     n_cone = 0
     if g.lift_time_s > 0:
         t = WALL_LAYERS * dx
@@ -69,8 +77,10 @@ def setup(cfg):
         rs = np.hypot(shell[:, 0], shell[:, 1])
         # distance outside the conical surface r = R0 - s z, along its normal
         d = (rs - R0 + s * shell[:, 2]) / np.sqrt(1 + s * s)
-        cone = shell[(d > 0) & (d <= t) & (shell[:, 2] < H)]
-        dc = d[(d > 0) & (d <= t) & (shell[:, 2] < H)]
+        keep = (d > 0) & (d <= t) & (shell[:, 2] < H)
+        if clear is not None:
+            keep &= ~clear(shell)
+        cone, dc = shell[keep], d[keep]
         rc = np.hypot(cone[:, 0], cone[:, 1])
         # inward normal of the surface: -(cos a, sin a, s) / sqrt(1 + s^2)
         nc = -np.stack([cone[:, 0] / rc, cone[:, 1] / rc, np.full(len(cone), s)], axis=1) / np.sqrt(1 + s * s)
