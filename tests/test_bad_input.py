@@ -363,7 +363,7 @@ def test_empty_or_new_run_directory_is_used(tmp_path, fake_simulation):
     ("poiseuille-bingham", []), ("poiseuille-bingham", ["spacing_m=0.0031", "geometry.length_m=0.0173", "geometry.depth_m=0.02"]),
     ("dam-break", []), ("dam-break", ["spacing_m=0.0037", "geometry.tank_length_m=0.53"]),
     ("shear-fibre", []), ("slump-mix1", []), ("slump-mix2", ["spacing_m=0.0185"]),
-    ("slump-mix1", ["geometry.lift_time_s=0"]),
+    ("slump-mix1", ["geometry.lift_time_s=0"]), ("jring-mix1", []), ("jring-mix2", ["spacing_m=0.015"]),
 ])
 def test_estimate_matches_the_builder(case, sets):
     """The particle counts a case estimates without building them against the counts
@@ -374,7 +374,7 @@ def test_estimate_matches_the_builder(case, sets):
     _, fields = BUILDERS[case].setup(cfg)
     wall = int((fields["kind"] == WALL).sum())
     fluid = len(fields["kind"]) - wall
-    if case.startswith("slump"):
+    if case.startswith(("slump", "jring")):
         assert abs(est.fluid / fluid - 1) < 0.01 and abs(est.wall / wall - 1) < 0.06, (est, fluid, wall)
     else:
         assert (est.fluid, est.wall) == (fluid, wall)
