@@ -1303,3 +1303,73 @@ register_case(
      "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
     check=_check_slump,
 )
+
+
+def _check_lbox(cfg: Any) -> str | None:
+    g, dx = cfg.geometry, cfg.spacing_m
+    # five particles across the leg's 100 mm and the trough's 150 mm: dx <= 20 mm
+    coarse = check_resolution(cfg, ["leg_length_m", "trough_height_m"], particles_across=5)
+    if coarse:
+        return coarse
+    if not g.trough_height_m < g.leg_height_m:
+        return (f"geometry.trough_height_m = {_show(g.trough_height_m)}: must be lower than the leg, "
+                f"geometry.leg_height_m = {_show(g.leg_height_m)}")
+    if g.bars:
+        gap = (g.width_m - g.bars * g.bar_diameter_m) / (g.bars + 1)
+        if not gap > 0:
+            return (f"geometry.bars = {g.bars} of geometry.bar_diameter_m = {_show(g.bar_diameter_m)}: "
+                    f"do not fit across geometry.width_m = {_show(g.width_m)}")
+        # the mix must pass between the bars: two particles across each clear gap (20.5 mm
+        # for the standard's 3 bars, 29.5 mm for 2); a bar is at least one particle wide
+        if not dx <= 0.5 * gap * (1 + 1e-9):
+            return (f"spacing_m = {_show(dx)}: too coarse for the bars (clear gap {_num(gap)} m between "
+                    f"geometry.bars = {g.bars} of {_show(g.bar_diameter_m)} m across "
+                    f"{_show(g.width_m)} m; at most half the gap, {_num(0.5 * gap)} m)")
+    if g.gate_lift_time_s > 0 and not g.gate_lift_height_m >= 2 * dx:
+        return (f"geometry.gate_lift_height_m = {_show(g.gate_lift_height_m)}: must be at least two "
+                f"spacings, {_show(2 * dx)} m")
+    return None
+
+
+def _lbox_geometry() -> list[Param]:
+    """The geometry keys of the L-box cases (EN 12350-10)."""
+    return [_length("leg_length_m", 0.1, "length of the vertical leg along the trough (x)"),
+            _length("width_m", 0.2, "width of the leg and the trough (y)"),
+            _length("leg_height_m", 0.6, "height of the vertical leg, filled full with the mix"),
+            _length("trough_length_m", 0.7, "length of the horizontal trough from the gate"),
+            _length("trough_height_m", 0.15, "height of the trough's walls (open on top)"),
+            Param("geometry.bars", int, 3, "",
+                  "smooth vertical bars just downstream of the gate (3: 41 mm gaps; 2: 59 mm; 0: none)",
+                  choices=(0, 2, 3)),
+            _length("bar_diameter_m", 0.012, "diameter of the bars"),
+            Param("geometry.gate_lift_time_s", float, 1.0, "s",
+                  "time to lift the gate (a quick manual lift); 0 removes it at once", min=0.0),
+            _length("gate_lift_height_m", 0.15, "how far the gate is lifted (the trough's height)")]
+
+
+def _lbox_mix(name: str, lab: str):
+    from .mixes import seed_mix
+
+    mix = seed_mix(name)
+    register_case(
+        f"lbox-{name}",
+        f"L-box (EN 12350-10) of the seed's {name.replace('mix', 'Mix ')}, gate lifted, 3 bars "
+        f"(eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa inferred "
+        f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%); "
+        f"t200, t400, H1, H2, PL = H2/H1",
+        _lbox_geometry(),
+        {"fluid.density_kg_m3": round(mix.matrix_density_kg_m3, 2),
+         "fluid.viscosity_pa_s": mix.plastic_viscosity_pa_s,
+         "fluid.yield_stress_pa": round(mix.yield_stress_pa, 2),
+         "fibres.volume_fraction": mix.fibre_volume_fraction, "fibres.length_m": mix.fibre_length_m,
+         "fluid.aggregate_volume_fraction": round(mix.aggregate_volume_fraction, 4),
+         "fluid.aggregate_density_kg_m3": mix.aggregate_density_kg_m3,
+         # the slump's resolution (its 23,581 particles in 5.50 L): 51,000 in the 12 L leg
+         "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
+        check=_check_lbox,
+        fibre_room=_geometry_room("leg_length_m", "width_m", "leg_height_m"),
+    )
+
+
+_lbox_mix("mix1", "760 mm")
+_lbox_mix("mix2", "850 mm")

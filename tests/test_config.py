@@ -96,7 +96,7 @@ SCHEMA_DEFAULTS = {
 
 
 def test_registered_cases():
-    assert list(CASES) == ["hydrostatic", "poiseuille-bingham", "dam-break", "shear-fibre", "slump-mix1", "slump-mix2", "slump-bingham"]
+    assert list(CASES) == ["hydrostatic", "poiseuille-bingham", "dam-break", "shear-fibre", "slump-mix1", "slump-mix2", "slump-bingham", "lbox-mix1", "lbox-mix2"]
     for info in CASES.values():
         assert info.description and "\n" not in info.description
 
@@ -334,7 +334,7 @@ def test_bad_spacing_and_end_time_arguments():
 @pytest.mark.parametrize("name,message", [
     ("hydrostatc", "unknown case 'hydrostatc'; did you mean 'hydrostatic'?"),
     ("dam_break", "unknown case 'dam_break'; did you mean 'dam-break'?"),
-    ("ring", "unknown case 'ring'; built-in cases: dam-break, hydrostatic, poiseuille-bingham, shear-fibre, slump-bingham, slump-mix1, slump-mix2"),
+    ("ring", "unknown case 'ring'; built-in cases: dam-break, hydrostatic, lbox-mix1, lbox-mix2, poiseuille-bingham, shear-fibre, slump-bingham, slump-mix1, slump-mix2"),
 ])
 def test_unknown_case(name, message):
     assert _error(name) == message
@@ -355,7 +355,7 @@ def test_toml_file_errors(tmp_path):
                          "did you mean 'geometry.box_width_m'?")
     f = write("nocase.toml", "[fluid]\nviscosity_pa_s = 1.0\n")
     assert _error(f) == (f"{f}: missing top-level key 'case' naming the built-in case it specialises "
-                         "(one of: hydrostatic, poiseuille-bingham, dam-break, shear-fibre, slump-mix1, slump-mix2, slump-bingham)")
+                         "(one of: hydrostatic, poiseuille-bingham, dam-break, shear-fibre, slump-mix1, slump-mix2, slump-bingham, lbox-mix1, lbox-mix2)")
     f = write("badcase.toml", 'case = "dam_break"\n')
     assert _error(f) == f"{f}: case = 'dam_break': unknown case; did you mean 'dam-break'?"
     f = write("neg.toml", 'case = "dam-break"\n[fluid]\nviscosity_pa_s = -2\n')

@@ -2,7 +2,7 @@
 computes its metrics against its reference."""
 from __future__ import annotations
 
-from . import dam_break, hydrostatic, poiseuille, shear_fibre, slump
+from . import dam_break, hydrostatic, lbox, poiseuille, shear_fibre, slump
 
 BUILDERS = {
     "hydrostatic": hydrostatic,
@@ -12,4 +12,6 @@ BUILDERS = {
     "slump-mix1": slump,
     "slump-mix2": slump,
     "slump-bingham": slump,
+    "lbox-mix1": lbox,
+    "lbox-mix2": lbox,
 }

@@ -1,0 +1,327 @@
+r"""The L-box test (EN 12350-10): a vertical leg (100 x 200 mm in plan, 600 mm high)
+filled full with the mix (12 L), a gate at its foot lifted at t = 0, opening into a
+horizontal trough 200 mm wide, 150 mm high and 700 mm long (open on top), with 3 (or 2,
+or no) smooth vertical bars of 12 mm across its width just downstream of the gate.
+
+Coordinates: x along the trough from the leg's front face (x = 0, where the gate is) to
+its far end x = ``trough_length_m``; the leg is -``leg_length_m`` < x < 0; y across
+(0 < y < width), z up from the floor. The gate is the leg's front wall, a panel of
+``WALL_LAYERS`` lattice layers at 0 < x < 3 dx over the full width and the leg's height:
+it rises at ``gate_lift_height_m / gate_lift_time_s`` from t = 0 until it has risen by
+``gate_lift_height_m`` (default the trough's height: the opening is the trough's whole
+section) and then stays there; with ``gate_lift_time_s = 0`` it is gone at t = 0. The
+bars stand with their axes at x = 3 dx + dx + d/2 (one spacing downstream of the
+gate's panel, which is a lattice artefact three spacings thick where the real gate is a
+few mm), equally spaced across the width with clear gaps (W - n d) / (n + 1): 41 mm for
+three bars, 59 mm for two. A bar thinner than the spacing is one column of wall
+particles on its axis (a particle's width is about dx: at dx = 12 mm, the bar's); a
+thicker one is the lattice of spacing dx about its axis within its radius. The bars are
+free-slip walls (smooth steel); the box's walls follow ``walls.slip``.
+
+Metrics (EN 12350-10): the front, the largest x of the mix within ``FLOOR_LAYERS``
+spacings of the trough's floor plus half a spacing, measured from the gate (x = 0);
+t200 and t400, the times from the start of the lift until the front reaches 200 and
+400 mm; H1, the depth of the mix just behind the gate (the mean over the width of the
+top of the mix over -2 dx < x < 0), H2 the same at the far end of the trough
+(L - 2 dx < x < L), and the passing ratio PL = H2 / H1; the mix is at rest once the
+front, H1 and H2 changed by less than 1 mm/s over the last 0.5 s after the lift.
+"""
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+
+from decomposition import Box
+
+from ..geometry import box_wall_normals, lattice
+from ..kinds import WALL
+from .common import Estimate, particle_fields
+
+WALL_LAYERS = 3
+#: the front is the largest x of the mix within this many spacings of the floor
+FLOOR_LAYERS = 2
+#: H1 and H2 are read over this many spacings along x (behind the gate, at the far end)
+HEIGHT_BAND_LAYERS = 2
+REST_RATE_M_S = 1e-3
+REST_WINDOW_S = 0.5
+FRONT_MARKS_M = (0.2, 0.4)
+#: the field that tells the gate's wall particles (1) from the fixed walls (0)
+MOVING = "moving_wall"
+#: zones of equal length along the trough for the homogeneity (the leg is one more)
+TROUGH_ZONES = 4
+
+
+def _grid(lo, hi, dx):
+    """Lattice points at (i + 1/2) dx, one lattice for the mix, the walls and the gate
+    (the bounds are rounded out to whole spacings)."""
+    lo = np.floor(np.asarray(lo, float) / dx) * dx
+    hi = np.ceil(np.asarray(hi, float) / dx) * dx
+    return lattice(lo, hi, dx)
+
+
+def _inside(pts, lo, hi):
+    return np.all((pts > np.asarray(lo, float)) & (pts < np.asarray(hi, float)), axis=1)
+
+
+def _boxes(g):
+    """(leg lo, leg hi), (trough lo, trough hi): the two fluid boxes, m."""
+    W = g.width_m
+    leg = ((-g.leg_length_m, 0.0, 0.0), (0.0, W, g.leg_height_m))
+    trough = ((0.0, 0.0, 0.0), (g.trough_length_m, W, g.trough_height_m))
+    return leg, trough
+
+
+def bar_gap_m(g) -> float:
+    """The clear gap between the bars (and between a bar and a side wall), m."""
+    return (g.width_m - g.bars * g.bar_diameter_m) / (g.bars + 1) if g.bars else g.width_m
+
+
+def bar_axes_m(g, dx: float) -> tuple[float, np.ndarray]:
+    """(x of the bars' axes, their y), m."""
+    d = g.bar_diameter_m
+    gap = bar_gap_m(g)
+    y = gap + 0.5 * d + (gap + d) * np.arange(g.bars)
+    return (WALL_LAYERS + 1) * dx + 0.5 * d, y
+
+
+def _bars(g, dx):
+    """Wall particles of the bars, their normals (radial, into the fluid; upstream, -x,
+    on the axis) and depths below the bar's surface."""
+    if not g.bars:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+    R = 0.5 * g.bar_diameter_m
+    xb, yb = bar_axes_m(g, dx)
+    n = int(np.floor(R / dx))
+    off = dx * np.arange(-n, n + 1)
+    ox, oy = np.meshgrid(off, off, indexing="ij")
+    keep = np.hypot(ox, oy) <= R * (1 + 1e-9)
+    ox, oy = ox[keep], oy[keep]
+    z = dx * (np.arange(int(np.ceil(g.trough_height_m / dx))) + 0.5)
+    pts, normals, depths = [], [], []
+    for y in yb:
+        cx, cz = np.meshgrid(ox, z, indexing="ij")
+        cy, _ = np.meshgrid(oy, z, indexing="ij")
+        p = np.stack([xb + cx.ravel(), y + cy.ravel(), cz.ravel()], axis=1)
+        r = np.hypot(cx.ravel(), cy.ravel())
+        nrm = np.stack([cx.ravel(), cy.ravel(), np.zeros(len(r))], axis=1)
+        on_axis = r < 1e-12
+        nrm[on_axis] = (-1.0, 0.0, 0.0)
+        nrm[~on_axis] /= r[~on_axis, None]
+        pts.append(p)
+        normals.append(nrm)
+        depths.append(R - r)
+    return np.concatenate(pts), np.concatenate(normals), np.concatenate(depths)
+
+
+def setup(cfg):
+    dx = cfg.spacing_m
+    g = cfg.geometry
+    (leg_lo, leg_hi), (tr_lo, tr_hi) = _boxes(g)
+    t = WALL_LAYERS * dx
+    fluid = _grid(leg_lo, leg_hi, dx)
+    fluid = fluid[_inside(fluid, leg_lo, leg_hi)]
+    # the fixed walls: lattice points within t of the leg or the trough, outside both
+    # and outside the gate's slot, below the tops (both are open)
+    around = _grid(np.subtract(leg_lo, t), (tr_hi[0] + t, tr_hi[1] + t, leg_hi[2]), dx)
+    n_leg, d_leg = box_wall_normals(around, leg_lo, leg_hi)
+    n_tr, d_tr = box_wall_normals(around, tr_lo, tr_hi)
+    use_leg = d_leg <= d_tr
+    depth = np.where(use_leg, d_leg, d_tr)
+    normal = np.where(use_leg[:, None], n_leg, n_tr)
+    top = np.where(around[:, 0] < 0, g.leg_height_m, g.trough_height_m)
+    slot_lo, slot_hi = (0.0, 0.0, 0.0), (t, g.width_m, g.leg_height_m)
+    gate_pts = _inside(around, slot_lo, slot_hi)
+    fixed = (depth > 0) & (depth <= t * (1 + 1e-9)) & (around[:, 2] < top) & ~gate_pts
+    walls, normals, depths = [around[fixed]], [normal[fixed]], [depth[fixed]]
+    n_gate = 0
+    if g.gate_lift_time_s > 0:
+        gate = around[gate_pts]
+        walls.append(gate)
+        normals.append(np.tile([-1.0, 0.0, 0.0], (len(gate), 1)))
+        depths.append(gate[:, 0])
+        n_gate = len(gate)
+    bars, bar_n, bar_d = _bars(g, dx)
+    walls.append(bars)
+    normals.append(bar_n)
+    depths.append(bar_d)
+    fields = particle_fields(fluid, np.concatenate(walls), dx, cfg.fluid.density_kg_m3,
+                             np.concatenate(normals), np.concatenate(depths))
+    moving = np.zeros(len(fields["id"]), np.int8)
+    n = len(moving)
+    if n_gate:
+        moving[n - len(bars) - n_gate:n - len(bars)] = 1
+    if len(bars):
+        fields["wall_slip"][n - len(bars):] = 1
+    fields[MOVING] = moving
+    m = (WALL_LAYERS + 1) * dx
+    box = Box((-g.leg_length_m - m, -m, -m),
+              (g.trough_length_m + m, g.width_m + m, g.leg_height_m + g.gate_lift_height_m + m))
+    return box, fields
+
+
+def estimate(cfg) -> Estimate:
+    """The particles :func:`setup` builds, from volumes over dx^3 (within a few percent:
+    the lattice rounds the boxes to whole spacings): the leg's mix, the walls' skin of
+    three layers over the wetted surfaces, the gate's panel and the bars' columns."""
+    dx, g = cfg.spacing_m, cfg.geometry
+    L, W, H, Lt, Ht = g.leg_length_m, g.width_m, g.leg_height_m, g.trough_length_m, g.trough_height_m
+    fluid = L / dx * (W / dx) * (H / dx)
+    # floor, the leg's back and sides, the trough's sides and end, the leg's front above
+    skin = (L + Lt) * W + W * H + 2 * L * H + 2 * Lt * Ht + W * Ht + W * (H - Ht)
+    wall = skin * WALL_LAYERS / dx / dx
+    if g.gate_lift_time_s > 0:
+        wall += W * H * WALL_LAYERS / dx / dx
+    big = 1e30
+    return Estimate(int(min(fluid, big)), int(min(wall, big)), (L, W, H))
+
+
+def lift_speed(cfg) -> float:
+    g = cfg.geometry
+    return g.gate_lift_height_m / g.gate_lift_time_s if g.gate_lift_time_s > 0 else 0.0
+
+
+def wall_velocity(ps, t: float, cfg) -> None:
+    """The gate rises at lift_height / lift_time during the lift and then stops (the
+    velocity holds over the coming step, which starts at t)."""
+    moving = ps[MOVING] == 1
+    if not moving.any():
+        return
+    lifting = t < cfg.geometry.gate_lift_time_s * (1 - 1e-12)
+    ps["v"][moving] = (0.0, 0.0, lift_speed(cfg) if lifting else 0.0)
+
+
+def max_step(t: float, cfg) -> float:
+    """The time step may not carry the gate past the end of its lift."""
+    left = cfg.geometry.gate_lift_time_s - t
+    return left if left > 1e-12 else np.inf
+
+
+def front_m(ps, dist, cfg) -> float:
+    """The front: the largest x of the mix within FLOOR_LAYERS spacings of the floor,
+    plus half a spacing, from the gate (0 while the mix is all in the leg), m."""
+    dx = cfg.spacing_m
+    low = (ps["kind"] != WALL) & (ps["x"][:, 2] < FLOOR_LAYERS * dx)
+    return max(dist.max(ps["x"][low, 0], empty=-np.inf) + 0.5 * dx, 0.0)
+
+
+def depth_m(ps, dist, cfg, x_lo: float, x_hi: float) -> float:
+    """The depth of the mix over x_lo < x < x_hi: the top of the mix (its highest
+    particle plus half a spacing) in each lattice column across the width, averaged over
+    the columns (an empty column counts 0), m."""
+    dx, W = cfg.spacing_m, cfg.geometry.width_m
+    mix = ps["kind"] != WALL
+    x = ps["x"][mix]
+    band = x[(x[:, 0] > x_lo) & (x[:, 0] < x_hi)]
+    n = max(int(round(W / dx)), 1)
+    col = np.clip(np.floor(band[:, 1] / W * n).astype(np.int64), 0, n - 1)
+    top = np.zeros(n)
+    np.maximum.at(top, col, band[:, 2] + 0.5 * dx)
+    # the max over ranks through a sum: every column's top from the rank that holds it
+    tops = dist.concatenate(top[None, :]).reshape(-1, n).max(axis=0)
+    return float(tops.mean())
+
+
+def heights(ps, dist, cfg) -> tuple[float, float]:
+    """(H1 just behind the gate, H2 at the far end of the trough), m."""
+    dx, g = cfg.spacing_m, cfg.geometry
+    band = HEIGHT_BAND_LAYERS * dx
+    return (depth_m(ps, dist, cfg, -band, 0.0),
+            depth_m(ps, dist, cfg, g.trough_length_m - band, g.trough_length_m))
+
+
+def history(ps, dist, cfg):
+    """(front, H1, H2), m."""
+    return (front_m(ps, dist, cfg), *heights(ps, dist, cfg))
+
+
+def at_rest(history, cfg) -> float | None:
+    """The time at which the front, H1 and H2 came to rest (module docstring), or None."""
+    if not history:
+        return None
+    t_end, last = history[-1]
+    if t_end < cfg.geometry.gate_lift_time_s + REST_WINDOW_S:
+        return None
+    k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
+    t0, first = history[k]
+    span = max(t_end - t0, 1e-12)
+    rate = max(abs(a - b) for a, b in zip(last, first)) / span
+    return float(t_end) if rate < REST_RATE_M_S else None
+
+
+def done(history, cfg) -> bool:
+    """The run may stop: the mix is at rest."""
+    return at_rest(history, cfg) is not None
+
+
+def crossing_s(t: np.ndarray, front: np.ndarray, mark_m: float) -> float:
+    """The first time the front reaches ``mark_m`` (linear between the steps either
+    side), NaN if it did not."""
+    reached = np.flatnonzero(front >= mark_m)
+    if not len(reached):
+        return float("nan")
+    k = reached[0]
+    if k == 0:
+        return float(t[0])
+    f = (mark_m - front[k - 1]) / (front[k] - front[k - 1])
+    return float(t[k - 1] + f * (t[k] - t[k - 1]))
+
+
+def metrics(ps, dist, cfg, history) -> dict:
+    g, dx = cfg.geometry, cfg.spacing_m
+    front = front_m(ps, dist, cfg)
+    h1, h2 = heights(ps, dist, cfg)
+    out = {"front_m": front, "h1_m": h1, "h2_m": h2,
+           "passing_ratio": h2 / h1 if h1 > 0 else float("nan"),
+           "gate_lift_time_s": g.gate_lift_time_s, "bars": g.bars,
+           "bar_gap_m": bar_gap_m(g), "bars_axis_x_m": bar_axes_m(g, dx)[0] if g.bars else None}
+    mix = ps["kind"] != WALL
+    out["mix_volume_m3"] = dist.sum(float(ps["vol"][mix].sum()))
+    if history:
+        t = np.array([0.0] + [h[0] for h in history])
+        fr = np.array([0.0] + [h[1][0] for h in history])
+        for mark in FRONT_MARKS_M:
+            out[f"t{round(1000 * mark)}_s"] = crossing_s(t, fr, mark)
+        rest = at_rest(history, cfg)
+        out["time_to_rest_s"] = rest if rest is not None else float("nan")
+        out["at_rest"] = rest is not None
+        keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), 400)).astype(int))
+        out["front_history"] = [[float(t[i]), float(fr[i])] for i in keep]
+        hs = [(0.0, 0.0)] + [h[1][1:] for h in history]
+        out["height_history"] = [[float(t[i]), float(hs[i][0]), float(hs[i][1])] for i in keep]
+    out.update(homogeneity(ps, dist, cfg))
+    return out
+
+
+def homogeneity(ps, dist, cfg) -> dict:
+    """Fibre count and aggregate share per zone along the box against a uniform spread
+    (:mod:`parsph.homogeneity`): the leg (x < 0) and TROUGH_ZONES lengths of the trough
+    (a particle beyond its end counts in the last one); a zone's share is its volume of
+    the mix, a fibre counts in the zone of its midpoint."""
+    from ..fibres import fibre_pairs
+    from ..homogeneity import uniformity, zone_of
+    from ..kinds import AGGREGATE
+
+    g = cfg.geometry
+    edges = np.concatenate([[-g.leg_length_m - g.trough_length_m],
+                            np.linspace(0.0, g.trough_length_m, TROUGH_ZONES + 1)])
+    k = len(edges) - 1
+    clip = lambda x: np.clip(x, edges[0], edges[-1] * (1 - 1e-12))  # noqa: E731
+    mix = ps["kind"] != WALL
+    zone = zone_of(clip(ps["x"][:, 0]), edges)
+    share = dist.sum(np.bincount(zone[mix], weights=ps["vol"][mix], minlength=k).astype(float))
+    edges_out = edges.copy()
+    edges_out[0] = -g.leg_length_m
+    out = {"zone_edges_x_m": edges_out.tolist(), "zone_mix_volume_m3": share.tolist()}
+    agg = ps["kind"] == AGGREGATE
+    if dist.count(int(agg.sum())):
+        observed = dist.sum(np.bincount(zone[agg], minlength=k).astype(float))
+        out["aggregate_zones"] = uniformity(observed, share)
+    _, a, b = fibre_pairs(ps.groups, ps.ids)
+    if dist.count(len(a)) == 0:
+        return out
+    xa = ps["x"][a]
+    mid = xa + 0.5 * dist.box.minimum_image(ps["x"][b] - xa)
+    mid_x = dist.concatenate(mid[:, 0])
+    out["fibre_zones"] = uniformity(np.bincount(zone_of(clip(mid_x), edges), minlength=k), share)
+    return out
