@@ -364,11 +364,13 @@ def test_empty_or_new_run_directory_is_used(tmp_path, fake_simulation):
     ("dam-break", []), ("dam-break", ["spacing_m=0.0037", "geometry.tank_length_m=0.53"]),
     ("shear-fibre", []), ("slump-mix1", []), ("slump-mix2", ["spacing_m=0.0185"]),
     ("slump-mix1", ["geometry.lift_time_s=0"]),
+    ("lbox-mix1", []), ("lbox-mix2", ["spacing_m=0.0185"]),
+    ("lbox-mix1", ["geometry.gate_lift_time_s=0", "geometry.bars=2", "spacing_m=0.01"]),
 ])
 def test_estimate_matches_the_builder(case, sets):
     """The particle counts a case estimates without building them against the counts
     its builder gives: exact for the lattice boxes, within 1% (fluid) and 6% (walls)
-    for the slump's curved cone and plate."""
+    for the slump's curved cone and plate; the L-box's mix exactly, its walls within 10%."""
     cfg = load_config(case, sets)
     est = BUILDERS[case].estimate(cfg)
     _, fields = BUILDERS[case].setup(cfg)
@@ -376,6 +378,8 @@ def test_estimate_matches_the_builder(case, sets):
     fluid = len(fields["kind"]) - wall
     if case.startswith("slump"):
         assert abs(est.fluid / fluid - 1) < 0.01 and abs(est.wall / wall - 1) < 0.06, (est, fluid, wall)
+    elif case.startswith("lbox"):
+        assert est.fluid == fluid and abs(est.wall / wall - 1) < 0.1, (est, fluid, wall)
     else:
         assert (est.fluid, est.wall) == (fluid, wall)
     x = fields["x"][fields["kind"] != WALL]

@@ -60,6 +60,13 @@ def _grid(lo, hi, dx):
     return lattice(lo, hi, dx)
 
 
+def _axis_points(lo: float, hi: float, dx: float) -> float:
+    """The points (i + 1/2) dx of :func:`_grid` strictly inside (lo, hi) (a float: a
+    spacing far too fine to run gives more than an int64 holds)."""
+    n = min(np.ceil(hi / dx - 0.5 - 1e-9) - np.floor(lo / dx - 0.5 + 1e-9) - 1, 1e30)
+    return max(float(n), 0.0)
+
+
 def _inside(pts, lo, hi):
     return np.all((pts > np.asarray(lo, float)) & (pts < np.asarray(hi, float)), axis=1)
 
@@ -161,12 +168,15 @@ def setup(cfg):
 
 
 def estimate(cfg) -> Estimate:
-    """The particles :func:`setup` builds, from volumes over dx^3 (within a few percent:
-    the lattice rounds the boxes to whole spacings): the leg's mix, the walls' skin of
-    three layers over the wetted surfaces, the gate's panel and the bars' columns."""
+    """The particles :func:`setup` builds: the leg's mix exactly, the walls from their
+    volume over dx^3 (within 10%: the lattice rounds the boxes to whole spacings), a
+    skin of three layers over the wetted surfaces and the gate's panel."""
     dx, g = cfg.spacing_m, cfg.geometry
     L, W, H, Lt, Ht = g.leg_length_m, g.width_m, g.leg_height_m, g.trough_length_m, g.trough_height_m
-    fluid = L / dx * (W / dx) * (H / dx)
+    # the leg's lattice points, counted along each axis (exact)
+    fluid = 1.0
+    for lo, hi in zip(*_boxes(g)[0]):
+        fluid *= _axis_points(lo, hi, dx)
     # floor, the leg's back and sides, the trough's sides and end, the leg's front above
     skin = (L + Lt) * W + W * H + 2 * L * H + 2 * Lt * Ht + W * Ht + W * (H - Ht)
     wall = skin * WALL_LAYERS / dx / dx
