@@ -26,8 +26,9 @@ def test_lbox_geometry(bars, gap_m):
     assert f["moving_wall"].sum() == 3 * 20 * 60
     gate = x[f["moving_wall"] == 1]
     assert gate[:, 0].min() == pytest.approx(0.005) and gate[:, 0].max() == pytest.approx(0.025)
-    bar = f["wall_slip"] == 1
+    bar = (f["wall_slip"] == 1) & (f["moving_wall"] == 0)
     assert bar.sum() == bars * 15
+    assert np.all(f["wall_slip"][f["moving_wall"] == 1] == 1)
     assert lbox.bar_gap_m(cfg.geometry) == pytest.approx(gap_m)
     if bars:
         y = np.unique(np.round(x[bar, 1], 9))
@@ -68,7 +69,7 @@ def test_lbox_gate_lift_lets_the_mix_through_the_bars(tmp_path):
         x, kind = f["x"][()], f["kind"][()]
     mix = kind != WALL
     # the gate's panel (0 < x < 60 mm, inside the width): lifted by 0.15 m exactly
-    panel = (kind == WALL) & (x[:, 0] > 0) & (x[:, 0] < 0.06) & (x[:, 1] > 0) & (x[:, 1] < 0.2)
+    panel = (kind == WALL) & (x[:, 0] > 0) & (x[:, 0] < 0.06) & (x[:, 1] > 0) & (x[:, 1] < 0.2) & (x[:, 2] > 0)
     assert x[panel, 2].min() == pytest.approx(0.15 + 0.01, abs=1e-9)
     assert x[mix, 2].max() < 0.65
     assert s["bars"] == 3 and s["bar_gap_m"] == pytest.approx(0.041)

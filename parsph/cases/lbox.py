@@ -16,7 +16,8 @@ few mm), equally spaced across the width with clear gaps (W - n d) / (n + 1): 41
 three bars, 59 mm for two. A bar thinner than the spacing is one column of wall
 particles on its axis (a particle's width is about dx: at dx = 12 mm, the bar's); a
 thicker one is the lattice of spacing dx about its axis within its radius. The bars are
-free-slip walls (smooth steel); the box's walls follow ``walls.slip``.
+free-slip walls (smooth steel), and so is the gate; the box's walls follow
+``walls.slip``.
 
 Metrics (EN 12350-10): the front, the largest x of the mix within ``FLOOR_LAYERS``
 spacings of the trough's floor plus half a spacing, measured from the gate (x = 0);
@@ -158,8 +159,10 @@ def setup(cfg):
     n = len(moving)
     if n_gate:
         moving[n - len(bars) - n_gate:n - len(bars)] = 1
-    if len(bars):
-        fields["wall_slip"][n - len(bars):] = 1
+    # the gate and the bars are smooth steel: free-slip whatever walls.slip says (a
+    # no-slip gate drags a skin of the mix up with it: at 20 mm, the leg's top rose by
+    # 75 mm while it drained)
+    fields["wall_slip"][n - len(bars) - n_gate:] = 1
     fields[MOVING] = moving
     m = (WALL_LAYERS + 1) * dx
     box = Box((-g.leg_length_m - m, -m, -m),
