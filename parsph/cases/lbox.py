@@ -130,17 +130,21 @@ def setup(cfg):
     fluid = _grid(leg_lo, leg_hi, dx)
     fluid = fluid[_inside(fluid, leg_lo, leg_hi)]
     # the fixed walls: lattice points within t of the leg or the trough, outside both
-    # and outside the gate's slot, below the tops (both are open)
+    # and outside the gate's slot, below the tops (both are open), with the normal and
+    # depth of the nearer box
     around = _grid(np.subtract(leg_lo, t), (tr_hi[0] + t, tr_hi[1] + t, leg_hi[2]), dx)
     n_leg, d_leg = box_wall_normals(around, leg_lo, leg_hi)
     n_tr, d_tr = box_wall_normals(around, tr_lo, tr_hi)
     use_leg = d_leg <= d_tr
     depth = np.where(use_leg, d_leg, d_tr)
     normal = np.where(use_leg[:, None], n_leg, n_tr)
-    top = np.where(around[:, 0] < 0, g.leg_height_m, g.trough_height_m)
+    top = np.where(around[:, 0] < t, g.leg_height_m, g.trough_height_m)
     slot_lo, slot_hi = (0.0, 0.0, 0.0), (t, g.width_m, g.leg_height_m)
     gate_pts = _inside(around, slot_lo, slot_hi)
-    fixed = (depth > 0) & (depth <= t * (1 + 1e-9)) & (around[:, 2] < top) & ~gate_pts
+    # and beside the slot: the leg's front corners, which neither box's skin reaches
+    _, d_slot = box_wall_normals(around, slot_lo, slot_hi)
+    near = (depth <= t * (1 + 1e-9)) | ((d_slot <= t * (1 + 1e-9)) & (around[:, 2] > g.trough_height_m))
+    fixed = (depth > 0) & near & (around[:, 2] < top) & ~gate_pts
     walls, normals, depths = [around[fixed]], [normal[fixed]], [depth[fixed]]
     n_gate = 0
     if g.gate_lift_time_s > 0:
@@ -183,6 +187,8 @@ def estimate(cfg) -> Estimate:
     # floor, the leg's back and sides, the trough's sides and end, the leg's front above
     skin = (L + Lt) * W + W * H + 2 * L * H + 2 * Lt * Ht + W * Ht + W * (H - Ht)
     wall = skin * WALL_LAYERS / dx / dx
+    # the leg's two front corners beside the gate's slot, above the trough
+    wall += 2 * WALL_LAYERS * WALL_LAYERS * (H - Ht) / dx
     if g.gate_lift_time_s > 0:
         wall += W * H * WALL_LAYERS / dx / dx
     big = 1e30
