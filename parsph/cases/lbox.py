@@ -44,6 +44,8 @@ WALL_LAYERS = 3
 FLOOR_LAYERS = 2
 #: H1 and H2 are read over this many spacings along x (behind the gate, at the far end)
 HEIGHT_BAND_LAYERS = 2
+#: a gap in a column of the mix wider than this many spacings ends the mass below it
+GAP_LAYERS = 1.5
 REST_RATE_M_S = 1e-3
 REST_WINDOW_S = 0.5
 FRONT_MARKS_M = (0.2, 0.4)
@@ -225,19 +227,23 @@ def front_m(ps, dist, cfg) -> float:
 
 
 def depth_m(ps, dist, cfg, x_lo: float, x_hi: float) -> float:
-    """The depth of the mix over x_lo < x < x_hi: the top of the mix (its highest
-    particle plus half a spacing) in each lattice column across the width, averaged over
-    the columns (an empty column counts 0), m."""
+    """The depth of the mix over x_lo < x < x_hi: in each lattice column across the
+    width, the top of the mass that stands on the floor (from the lowest particle up to
+    the first gap of more than GAP_LAYERS spacings, plus half a spacing: a skin left on
+    the leg's walls above does not count), averaged over the columns (an empty column
+    counts 0), m."""
     dx, W = cfg.spacing_m, cfg.geometry.width_m
     mix = ps["kind"] != WALL
     x = ps["x"][mix]
-    band = x[(x[:, 0] > x_lo) & (x[:, 0] < x_hi)]
+    band = dist.concatenate(x[(x[:, 0] > x_lo) & (x[:, 0] < x_hi)][:, 1:])
     n = max(int(round(W / dx)), 1)
-    col = np.clip(np.floor(band[:, 1] / W * n).astype(np.int64), 0, n - 1)
-    top = np.zeros(n)
-    np.maximum.at(top, col, band[:, 2] + 0.5 * dx)
-    # the max over ranks through a sum: every column's top from the rank that holds it
-    tops = dist.concatenate(top[None, :]).reshape(-1, n).max(axis=0)
+    col = np.clip(np.floor(band[:, 0] / W * n).astype(np.int64), 0, n - 1)
+    tops = np.zeros(n)
+    for c in range(n):
+        z = np.sort(np.concatenate([[0.0], band[col == c, 1]]))
+        gap = np.flatnonzero(np.diff(z) > GAP_LAYERS * dx)
+        top = z[gap[0]] if len(gap) else z[-1]
+        tops[c] = top + 0.5 * dx if top > 0 else 0.0
     return float(tops.mean())
 
 
