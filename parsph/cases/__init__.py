@@ -2,7 +2,7 @@
 computes its metrics against its reference."""
 from __future__ import annotations
 
-from . import dam_break, hydrostatic, jring, poiseuille, shear_fibre, slump
+from . import dam_break, hydrostatic, jring, lbox, poiseuille, shear_fibre, slump
 
 BUILDERS = {
     "hydrostatic": hydrostatic,
@@ -14,4 +14,6 @@ BUILDERS = {
     "slump-bingham": slump,
     "jring-mix1": jring,
     "jring-mix2": jring,
+    "lbox-mix1": lbox,
+    "lbox-mix2": lbox,
 }
