@@ -320,8 +320,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float) -> 
 
 def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h):
     r"""The direction s_i of the particle shift dr_i = -A h |u_i| dt s_i (Lind et al.
-    2012). Inside the fluid s = grad C. Near the free surface (a free-surface particle,
-    or |grad C| h above half the detection threshold) grad C is mostly the surface
+    2012). Inside the fluid (no free surface, |grad C| h below half the detection
+    threshold) s = grad C. On a free-surface particle grad C is mostly the surface
     itself, and shifting along it would push particles out through the surface or pack
     them against it: there s = (I - n n) grad C, only its part along the surface, with
     the surface normal n from the kernel average of grad C over the neighbours (the
@@ -331,7 +331,10 @@ def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h)
     s = np.zeros_like(gc)
     interior = movable & ~free & (gc_h < 0.5 * FREE_SURFACE_GRADIENT)
     s[interior] = gc[interior]
-    near = movable & ~interior
+    # only the free-surface particles: shifted along a wall (the band where |grad C| is
+    # large beside the plates of a sheared channel), the flow next to the wall is
+    # disturbed enough to turn a fibre 4% more than Jeffery's orbit (shear-fibre)
+    near = movable & free
     if dist.count(int(near.sum())) == 0:
         return s
     gc_a = np.concatenate([gc, dist.refresh(gc)])
