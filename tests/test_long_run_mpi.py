@@ -1,8 +1,8 @@
 """A short version of the long run (scripts/long-run: shear-fibre with 25 fibres on 2
 ranks cut along the flow, the slabs recut at 1% imbalance): every invariant is checked
 after every step (parsph.health stops the run otherwise), the fibres cross slab faces
-and the slabs are recut while it runs. The 10,000-step run is not a test (about two
-hours here); its figures are in the README."""
+and the slabs are recut while it runs. The 10,000-step run is not a test (67 min
+here on a loaded machine); its figures are in the README."""
 import json
 import os
 import signal
