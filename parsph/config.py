@@ -1221,8 +1221,9 @@ register_case(
      Param("geometry.shear_rate_1_s", float, 1.0, "1/s", "shear rate gdot (plates at +-gdot H)",
            min=0.0, min_inclusive=False)],
     {"gravity_m_s2": (0.0, 0.0, 0.0), "fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 10.0,
-     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.005, "end_time_s": 10.0,
-     # 500 steps to gdot t = 10; the angle error is the same as with 0.01 s (1.5%)
+     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.004, "end_time_s": 10.0,
+     # the angle error converges with the spacing (largest of the five fibres, 2 ranks:
+     # 2.06% at 5 mm, 0.77% at 4 mm), not with the step (1.92% at 5 mm with 0.01 s)
      "solver.dt_max_s": 0.02},
     check=_check_shear_fibre,
 )

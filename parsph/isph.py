@@ -333,7 +333,7 @@ def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h)
     s[interior] = gc[interior]
     # only the free-surface particles: shifted along a wall (the band where |grad C| is
     # large beside the plates of a sheared channel), the flow next to the wall is
-    # disturbed enough to turn a fibre 4% more than Jeffery's orbit (shear-fibre)
+    # disturbed enough to turn a fibre 4% off Jeffery's orbit (shear-fibre at 5 mm)
     near = movable & free
     if dist.count(int(near.sum())) == 0:
         return s

@@ -23,8 +23,9 @@ def _run(tmp_path, name, nprocs, case, *sets, timeout=900):
 
 def test_shear_fibre_follows_jeffery(tmp_path):
     """Five fibres (phi0 = 30 to 150 deg) in simple shear, gdot = 1/s, to gdot t = 10,
-    on 2 ranks (3,168 particles, dx = 5 mm): the angle follows cot(phi) = cot(phi0) +
-    gdot t within 2% of each fibre's angle change (1.46% measured, the 30 deg fibre),
+    on 2 ranks (6,240 particles, dx = 4 mm): the angle follows cot(phi) = cot(phi0) +
+    gdot t within 2% of each fibre's angle change (0.77% measured, the 30 deg fibre;
+    2.06% at 5 mm),
     the length is held to rounding after every step, and fibres cross the slab face."""
     s, _ = _run(tmp_path, "shear", 2, "shear-fibre")
     assert s["fibres"] == 5 and s["shear_strain_final"] == pytest.approx(10.0)

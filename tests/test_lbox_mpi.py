@@ -59,8 +59,13 @@ def test_lbox_gate_lift_lets_the_mix_through_the_bars(tmp_path):
     """Mix 1 at dx = 20 mm (1,500 mix particles, 7,320 walls), the gate lifted by
     150 mm in 0.25 s, 0.5 s on 2 ranks: the gate ends 150 mm up and no mix rides on it,
     the mix passes the three bars (axes at x = 86 mm) into the trough, the front never
-    moves back by more than a fifth of a spacing, and the metrics exist: H1 about the
-    leg's 0.6 m less what has left it, H2 = 0 (the front is far from the end)."""
+    moves back by more than a fifth of a spacing, and the metrics exist: H1 below the
+    mean height of what is left in the leg (its surface is drawn down towards the gate)
+    but above half of it, H2 = 0 (the front is far from the end). Measured: 957 of the
+    1,500 particles left in the leg (mean height 0.38 m by count), H1 0.265 m; H1 is
+    the average of ten lattice columns of a band two spacings wide, each cut at its
+    first gap, so it moves by a few centimetres with the particles' order (0.317 m with
+    the shifting of a43df87)."""
     out = tmp_path / "lbox"
     run_mpi("run_case.py", 2, out, "lbox-mix1", "--spacing", "0.02", "--end-time", "0.5",
             "--set", "geometry.gate_lift_time_s=0.25", "output.interval_s=10", timeout=900)
@@ -78,7 +83,10 @@ def test_lbox_gate_lift_lets_the_mix_through_the_bars(tmp_path):
     t, front = np.array(s["front_history"]).T
     assert np.all(np.diff(front) > -0.2 * 0.02)
     assert front[-1] > s["bars_axis_x_m"] and s["front_m"] == pytest.approx(front[-1])
-    assert 0.3 < s["h1_m"] < 0.62 and s["h2_m"] == 0.0 and s["passing_ratio"] == 0.0
+    leg_height = (mix & (x[:, 0] < 0)).sum() * 0.02 ** 3 / (0.1 * 0.2)
+    assert 0.3 < leg_height < 0.5, leg_height
+    assert 0.5 * leg_height < s["h1_m"] < leg_height, (s["h1_m"], leg_height)
+    assert s["h2_m"] == 0.0 and s["passing_ratio"] == 0.0
     assert np.isnan(s["t200_s"]) or s["t200_s"] > 0
     assert s["mix_volume_m3"] == pytest.approx(0.012, rel=1e-9)
     assert s["at_rest"] is False
