@@ -121,13 +121,19 @@ def _show(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_show(v) for v in value) + "]"
     if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{k} = {_show(v)}" for k, v in value.items()) + "}"
+        # a key as TOML writes it: bare, or quoted (so a message stays one line)
+        return "{" + ", ".join(f"{k if _BARE_KEY.fullmatch(str(k)) else repr(k)} = {_show(v)}"
+                               for k, v in value.items()) + "}"
     return str(value)
 
 
 def _num(x: float) -> str:
     """A bound or derived number, short (``0``, ``1e+05``, ``0.02``)."""
     return f"{x:.6g}"
+
+
+#: a number followed by a unit, as in "5 mm" or "0.3m" (the key names the unit instead)
+_WITH_UNIT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*[A-Za-z][A-Za-z0-9/^*. ]*")
 
 
 def _is_number(value: Any) -> bool:
@@ -217,6 +223,9 @@ class Param:
         t = self.type
         if t is float:
             if not _is_number(value):
+                if self.unit and isinstance(value, str) and _WITH_UNIT.fullmatch(value.strip()):
+                    raise self._type_error(value, "expected a plain number, the unit is in "
+                                                  "the key's name")
                 raise self._type_error(value, "expected a number")
             try:
                 v = float(value)
@@ -320,6 +329,11 @@ SCHEMA: tuple[Param, ...] = (
           "m of tau = eta*gdot + tau0*(1 - exp(-m*gdot))", min=0.0, min_inclusive=False),
     Param("fluid.viscosity_cap_pa_s", float, 0.0, "Pa s",
           "cap on the apparent viscosity, 0 for no cap", min=0.0),
+    Param("fluid.aggregate_volume_fraction", float, 0.0, "",
+          "share of the mix's volume in coarse aggregate, carried by particles of kind aggregate",
+          min=0.0, max=0.6),
+    Param("fluid.aggregate_density_kg_m3", float, 2700.0, "kg/m^3",
+          "particle density of the coarse aggregate", min=0.0, min_inclusive=False),
     Param("solver.cfl", float, 0.2, "", "CFL number", min=0.0, max=1.0, min_inclusive=False),
     Param("solver.dt_max_s", float, 1e-2, "s", "largest time step", min=0.0, min_inclusive=False),
     Param("solver.pressure_rtol", float, 1e-8, "", "relative residual of the pressure CG",
@@ -435,11 +449,40 @@ def _cross_check(cfg: "Config") -> None:
             f"fluid.viscosity_cap_pa_s = {_show(cap)}: below the plastic viscosity "
             f"fluid.viscosity_pa_s = {_show(eta)}; must be 0 (no cap) or >= {_show(eta)} (Pa s)",
             "fluid.viscosity_cap_pa_s")
+    phi, rho_a = cfg.fluid.aggregate_volume_fraction, cfg.fluid.aggregate_density_kg_m3
+    if phi > 0 and not phi * rho_a < cfg.fluid.density_kg_m3:
+        raise ConfigError(
+            f"fluid.aggregate_volume_fraction = {_show(phi)} at fluid.aggregate_density_kg_m3 = "
+            f"{_show(rho_a)} leaves the mortar no mass: phi x rho_a must stay below "
+            f"fluid.density_kg_m3 = {_show(cfg.fluid.density_kg_m3)}", "fluid.aggregate_volume_fraction")
     info = CASES[cfg.case]
-    if info.check is not None:
-        msg = info.check(cfg)
-        if msg:
-            raise ConfigError(msg)
+    msg = (info.check(cfg) if info.check is not None else None) or _check_random_fibres(cfg, info)
+    if msg:
+        raise ConfigError(msg)
+
+
+def _check_random_fibres(cfg: "Config", info: "CaseInfo") -> str | None:
+    """Fibres placed at random (``fibres.count`` or ``fibres.volume_fraction``) must be
+    slender, resolved by the spacing and shorter than every extent of the fluid region
+    the case names (:attr:`CaseInfo.fibre_room`), or no placement can put both ends of a
+    fibre inside the fluid."""
+    f = cfg.fibres
+    if not (f.count or f.volume_fraction) or info.fibre_room is None:
+        return None
+    L0 = f.length_m
+    if not f.diameter_m < L0:
+        return (f"fibres.diameter_m = {_show(f.diameter_m)}: must be smaller than the fibre "
+                f"length fibres.length_m = {_show(L0)} (a fibre is a slender rod)")
+    if L0 < cfg.spacing_m * (1 - 1e-9):
+        return (f"fibres.length_m = {_show(L0)}: shorter than the particle spacing spacing_m = "
+                f"{_show(cfg.spacing_m)}; a fibre's two end particles must be at least one "
+                f"spacing apart (a finer spacing_m, or longer fibres)")
+    what, room = min(info.fibre_room(cfg), key=lambda named: named[1])
+    if not L0 < room:
+        return (f"fibres.length_m = {_show(L0)}: longer than the fluid region allows; must be "
+                f"shorter than {_num(room)} m ({what}, the smallest extent of the fluid) so that "
+                f"both ends of a fibre lie in the fluid")
+    return None
 
 
 class _ConfigMethods:
@@ -544,7 +587,9 @@ class CaseInfo:
     (dotted key -> value, over the schema defaults) and optional cross-key check.
 
     ``check(cfg) -> str | None`` returns a whole error message (naming the key, its value
-    and what is allowed) or None.
+    and what is allowed) or None. ``fibre_room(cfg)`` names the extents of the fluid
+    region that a fibre placed at random must be shorter than, as (what, length in m)
+    pairs; None for a case that places its own fibres.
     """
 
     name: str
@@ -553,6 +598,7 @@ class CaseInfo:
     defaults: Mapping[str, Any]
     check: Callable[[Any], str | None] | None
     geometry_class: type = field(repr=False)
+    fibre_room: Callable[[Any], Sequence[tuple[str, float]]] | None = None
 
     @property
     def params(self) -> dict[str, Param]:
@@ -575,7 +621,8 @@ def case_params(case: str) -> dict[str, Param]:
 
 
 def register_case(name: str, description: str, geometry_params: Iterable[Param],
-                  defaults: Mapping[str, Any], check: Callable[[Any], str | None] | None = None
+                  defaults: Mapping[str, Any], check: Callable[[Any], str | None] | None = None,
+                  fibre_room: Callable[[Any], Sequence[tuple[str, float]]] | None = None
                   ) -> CaseInfo:
     """Register a built-in case (metadata only: the solver attaches its builder elsewhere).
 
@@ -591,6 +638,9 @@ def register_case(name: str, description: str, geometry_params: Iterable[Param],
         Dotted key -> value overriding the schema defaults for this case.
     check : callable, optional
         ``check(cfg) -> str | None``, the cross-key check run after all values are merged.
+    fibre_room : callable, optional
+        ``fibre_room(cfg) -> [(what, length_m), ...]``: the extents of the fluid region a
+        fibre placed at random must be shorter than (see :class:`CaseInfo`).
 
     Returns
     -------
@@ -614,7 +664,8 @@ def register_case(name: str, description: str, geometry_params: Iterable[Param],
         raise ValueError(f"case {name!r}: duplicate geometry keys")
     info = CaseInfo(name=name, description=description, geometry_params=tuple(geo),
                     defaults=types.MappingProxyType(dict(defaults)), check=check,
-                    geometry_class=_make_section_class("geometry", geo, case=name))
+                    geometry_class=_make_section_class("geometry", geo, case=name),
+                    fibre_room=fibre_room)
     CASES[name] = info
     _PARAMS_CACHE.pop(name, None)
     try:
@@ -854,6 +905,8 @@ def _read_toml(path: str) -> dict[str, Any]:
         if m:
             raise ConfigError(f"{path}, at the end: invalid TOML: {msg[:m.start()]}") from None
         raise ConfigError(f"{path}: invalid TOML: {msg}") from None
+    except ValueError as e:  # a name open() refuses: one with a NUL byte
+        raise ConfigError(f"cannot read config file {path!r}: not a file name ({e})") from None
 
 
 def _is_path(arg: str) -> bool:
@@ -1042,11 +1095,28 @@ def _check_periodic(cfg: Any, names: Sequence[str]) -> str | None:
     need = 2.0 * 2.0 * cfg.h_over_dx * cfg.spacing_m
     for n in names:
         length = getattr(cfg.geometry, n)
-        if length < need * (1.0 - 1e-9):
-            return (f"geometry.{n} = {_show(length)}: a periodic length must be at least two "
-                    f"kernel supports, 4 h = {_num(need)} m at spacing_m = {_show(cfg.spacing_m)}, "
+        whole = _whole_spacings(length, cfg.spacing_m)
+        if whole < need * (1.0 - 1e-9):
+            rounded = "" if whole == length else f" ({_num(whole)} m in whole spacings)"
+            return (f"geometry.{n} = {_show(length)}{rounded}: a periodic length must be at least "
+                    f"two kernel supports, 4 h = {_num(need)} m at spacing_m = {_show(cfg.spacing_m)}, "
                     f"h_over_dx = {_show(cfg.h_over_dx)}")
     return None
+
+
+def _whole_spacings(length: float, dx: float) -> float:
+    """A periodic length as the lattice takes it: a whole number (at least one) of
+    spacings (:func:`parsph.cases.common.periodic_lengths`)."""
+    n = length / dx
+    return max(round(n), 1) * dx if n < 1e15 else length
+
+
+def _geometry_room(*names: str) -> Callable[[Any], list[tuple[str, float]]]:
+    """A case's ``fibre_room``: some of its geometry lengths, named with their values."""
+    def room(cfg: Any) -> list[tuple[str, float]]:
+        return [(f"geometry.{n} = {_show(getattr(cfg.geometry, n))}", getattr(cfg.geometry, n))
+                for n in names]
+    return room
 
 
 def _length(key: str, default: float, doc: str) -> Param:
@@ -1055,6 +1125,16 @@ def _length(key: str, default: float, doc: str) -> Param:
 
 def _check_hydrostatic(cfg: Any) -> str | None:
     return check_resolution(cfg, ["column_height_m", "box_width_m"])
+
+
+def _channel_room(cfg: Any) -> list[tuple[str, float]]:
+    """A fibre in a periodic channel: shorter than the gap and than half of each periodic
+    length (so that the nearest image of one end is the other end)."""
+    g = cfg.geometry
+    L, D = (_whole_spacings(v, cfg.spacing_m) for v in (g.length_m, g.depth_m))
+    return [(f"the gap, twice geometry.half_width_m = {_show(g.half_width_m)}", 2 * g.half_width_m),
+            (f"half the periodic length geometry.length_m = {_num(L)}", 0.5 * L),
+            (f"half the periodic depth geometry.depth_m = {_num(D)}", 0.5 * D)]
 
 
 def _check_poiseuille(cfg: Any) -> str | None:
@@ -1078,6 +1158,7 @@ register_case(
     {"fluid.viscosity_pa_s": 1.0, "fluid.yield_stress_pa": 0.0, "end_time_s": 1.0,
      "spacing_m": 0.01, "fluid.density_kg_m3": 1000.0},
     check=_check_hydrostatic,
+    fibre_room=_geometry_room("box_width_m", "column_height_m"),
 )
 
 register_case(
@@ -1093,6 +1174,7 @@ register_case(
      "fluid.yield_stress_pa": 0.0, "spacing_m": 0.002, "end_time_s": 0.6,
      "geometry.length_m": 0.012, "geometry.depth_m": 0.012},
     check=_check_poiseuille,
+    fibre_room=_channel_room,
 )
 
 register_case(
@@ -1105,6 +1187,7 @@ register_case(
     {"fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 1e-3, "fluid.yield_stress_pa": 0.0,
      "spacing_m": 0.005, "end_time_s": 0.25},
     check=_check_dam_break,
+    fibre_room=_geometry_room("column_width_m", "tank_depth_m", "column_height_m"),
 )
 
 
@@ -1114,9 +1197,12 @@ def _check_shear_fibre(cfg: Any) -> str | None:
     coarse = check_resolution(cfg, ["half_width_m"], particles_across=5)
     if coarse:
         return coarse
-    if f.count or f.volume_fraction:
-        return (f"fibres.count = {f.count}, fibres.volume_fraction = {_show(f.volume_fraction)}: "
-                f"the shear-fibre case places its own five fibres; leave both at 0")
+    if f.volume_fraction:
+        return (f"fibres.volume_fraction = {_show(f.volume_fraction)}: the shear-fibre case "
+                f"places its own five fibres; leave it at 0 (fibres.count adds random ones)")
+    if not f.diameter_m < f.length_m:
+        return (f"fibres.diameter_m = {_show(f.diameter_m)}: must be smaller than the fibre "
+                f"length fibres.length_m = {_show(f.length_m)} (a fibre is a slender rod)")
     if not f.length_m < g.half_width_m:
         return (f"fibres.length_m = {_show(f.length_m)}: must be shorter than "
                 f"geometry.half_width_m = {_show(g.half_width_m)} (the fibres turn between the plates)")
@@ -1139,8 +1225,9 @@ register_case(
      Param("geometry.shear_rate_1_s", float, 1.0, "1/s", "shear rate gdot (plates at +-gdot H)",
            min=0.0, min_inclusive=False)],
     {"gravity_m_s2": (0.0, 0.0, 0.0), "fluid.density_kg_m3": 1000.0, "fluid.viscosity_pa_s": 10.0,
-     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.005, "end_time_s": 10.0,
-     # 500 steps to gdot t = 10; the angle error is the same as with 0.01 s (1.5%)
+     "fluid.yield_stress_pa": 0.0, "spacing_m": 0.004, "end_time_s": 10.0,
+     # the angle error converges with the spacing (largest of the five fibres, 2 ranks:
+     # 2.06% at 5 mm, 0.77% at 4 mm), not with the step (1.92% at 5 mm with 0.01 s)
      "solver.dt_max_s": 0.02},
     check=_check_shear_fibre,
 )
@@ -1148,7 +1235,7 @@ register_case(
 
 def _check_slump(cfg: Any) -> str | None:
     g = cfg.geometry
-    coarse = check_resolution(cfg, ["cone_top_diameter_m"], particles_across=5)
+    coarse = check_resolution(cfg, ["cone_top_diameter_m", "cone_height_m"], particles_across=5)
     if coarse:
         return coarse
     if not g.cone_top_diameter_m < g.cone_base_diameter_m:
@@ -1157,10 +1244,33 @@ def _check_slump(cfg: Any) -> str | None:
     if not g.plate_diameter_m > g.cone_base_diameter_m + 8 * cfg.spacing_m:
         return (f"geometry.plate_diameter_m = {_show(g.plate_diameter_m)}: must exceed the cone's base "
                 f"geometry.cone_base_diameter_m = {_show(g.cone_base_diameter_m)} by 8 spacings")
+    if cfg.case == "slump-bingham" and not cfg.fluid.yield_stress_pa > 0:
+        return (f"fluid.yield_stress_pa = {_show(cfg.fluid.yield_stress_pa)}: the Roussel & Coussot "
+                f"check needs a yield stress above 0 Pa (the spread radius goes as tau0^(-1/5))")
     if g.lift_time_s > 0 and not g.lift_height_m >= 2 * cfg.spacing_m:
         return (f"geometry.lift_height_m = {_show(g.lift_height_m)}: must be at least two spacings, "
                 f"{_show(2 * cfg.spacing_m)} m")
     return None
+
+
+#: the slump's body-force limit on the time step, dt <= C sqrt(h/g): the viscous mix
+#: falls slowly (the general 0.05 keeps a water column's volume; here it would take
+#: 2 ms steps at 12 mm where the CFL limit allows 10 ms)
+SLUMP_BODY_FORCE_DT = 0.25
+
+
+def _slump_geometry() -> list[Param]:
+    """The geometry keys of every slump case: the Abrams cone, the plate, the lift."""
+    return [_length("cone_base_diameter_m", 0.2, "base diameter of the Abrams cone"),
+            _length("cone_top_diameter_m", 0.1, "top diameter of the Abrams cone"),
+            _length("cone_height_m", 0.3, "height of the Abrams cone"),
+            _length("plate_diameter_m", 1.0, "diameter of the base plate"),
+            Param("geometry.lift_time_s", float, 2.0, "s",
+                  "time to lift the cone (EN: 1 to 3 s); 0 removes it at once", min=0.0),
+            _length("lift_height_m", 0.3, "how far the cone is lifted"),
+            Param("geometry.cone_slip", bool, True, "",
+                  "the cone is a free-slip wall (wetted steel); false: no-slip, which lifts a "
+                  "skin of the mix with the cone")]
 
 
 def _slump_mix(name: str, lab: str):
@@ -1172,25 +1282,157 @@ def _slump_mix(name: str, lab: str):
         f"slump flow (EN 12350-8) of the seed's {name.replace('mix', 'Mix ')} "
         f"(eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa inferred "
         f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%)",
-        [_length("cone_base_diameter_m", 0.2, "base diameter of the Abrams cone"),
-         _length("cone_top_diameter_m", 0.1, "top diameter of the Abrams cone"),
-         _length("cone_height_m", 0.3, "height of the Abrams cone"),
-         _length("plate_diameter_m", 1.0, "diameter of the base plate"),
-         Param("geometry.lift_time_s", float, 2.0, "s",
-               "time to lift the cone (EN: 1 to 3 s); 0 removes it at once", min=0.0),
-         _length("lift_height_m", 0.3, "how far the cone is lifted"),
-         Param("geometry.cone_slip", bool, True, "",
-               "the cone is a free-slip wall (wetted steel); false: no-slip, which lifts a "
-               "skin of the mix with the cone")],
+        _slump_geometry(),
         {"fluid.density_kg_m3": round(mix.matrix_density_kg_m3, 2),
          "fluid.viscosity_pa_s": mix.plastic_viscosity_pa_s,
          "fluid.yield_stress_pa": round(mix.yield_stress_pa, 2),
          "fibres.volume_fraction": mix.fibre_volume_fraction, "fibres.length_m": mix.fibre_length_m,
+         "fluid.aggregate_volume_fraction": round(mix.aggregate_volume_fraction, 4),
+         "fluid.aggregate_density_kg_m3": mix.aggregate_density_kg_m3,
          # the paper's resolution: 23,581 particles in the 5.50 L cone
-         "spacing_m": 0.00615, "end_time_s": 20.0},
+         "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
         check=_check_slump,
+        fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
     )
 
 
 _slump_mix("mix1", "760 mm")
 _slump_mix("mix2", "850 mm")
+register_case(
+    "slump-bingham",
+    "Roussel & Coussot check: a Bingham fluid without fibres slumps from the Abrams cone; "
+    "final spread radius against R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5)",
+    _slump_geometry(),
+    {"fluid.density_kg_m3": 2300.0, "fluid.viscosity_pa_s": 40.0, "fluid.yield_stress_pa": 100.0,
+     "fibres.volume_fraction": 0.0, "spacing_m": 0.00615, "end_time_s": 20.0,
+     "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
+    check=_check_slump,
+)
+
+
+def _check_jring(cfg: Any) -> str | None:
+    """The slump's checks, then the ring: its bars apart, outside the cone's base, on the
+    plate, and resolved (a bar at least one spacing across, a gap of two spacings)."""
+    err = _check_slump(cfg)
+    if err:
+        return err
+    g, dx = cfg.geometry, cfg.spacing_m
+    R, d = g.ring_diameter_m / 2, g.bar_diameter_m
+    gap = 2 * R * math.sin(math.pi / g.bars) - d
+    if not gap > 0:
+        return (f"geometry.bars = {g.bars}: bars of geometry.bar_diameter_m = {_show(d)} overlap on "
+                f"the ring of geometry.ring_diameter_m = {_show(g.ring_diameter_m)} "
+                f"(clear gap {_num(gap)} m)")
+    if not R - d / 2 >= g.cone_base_diameter_m / 2 + dx:
+        return (f"geometry.ring_diameter_m = {_show(g.ring_diameter_m)}: the bars must stand a spacing "
+                f"outside the cone's base geometry.cone_base_diameter_m = {_show(g.cone_base_diameter_m)} "
+                f"(ring diameter at least {_num(g.cone_base_diameter_m + 2 * dx + d)} m)")
+    if not g.plate_diameter_m > g.ring_diameter_m + d + 8 * dx:
+        return (f"geometry.plate_diameter_m = {_show(g.plate_diameter_m)}: must exceed the ring's outer "
+                f"diameter {_num(g.ring_diameter_m + d)} m by 8 spacings")
+    if not d >= dx * (1 - 1e-9):
+        return (f"spacing_m = {_show(dx)}: too coarse for the J-ring's bars (geometry.bar_diameter_m = "
+                f"{_show(d)}, at least one particle across); must be at most {_num(d)} m")
+    if not gap >= 2 * dx * (1 - 1e-9):
+        return (f"spacing_m = {_show(dx)}: too coarse for the gaps between the J-ring's bars "
+                f"({_num(gap)} m, at least two particles across); must be at most {_num(gap / 2)} m")
+    if not g.bar_height_m >= dx:
+        return (f"geometry.bar_height_m = {_show(g.bar_height_m)}: must be at least one spacing, "
+                f"{_show(dx)} m")
+    return None
+
+
+def _jring_geometry() -> list[Param]:
+    """The slump's geometry keys and the J-ring's bars (EN 12350-12)."""
+    return _slump_geometry() + [
+        _length("ring_diameter_m", 0.3, "diameter of the circle through the bars' axes"),
+        _length("bar_diameter_m", 0.018, "diameter of a bar"),
+        _length("bar_height_m", 0.1, "height of the bars above the plate"),
+        Param("geometry.bars", int, 16, "", "number of bars, evenly spaced on the ring", min=3)]
+
+
+def _jring_mix(name: str):
+    """The J-ring of a seed mix: the defaults of its slump case, the bars added."""
+    slump = CASES[f"slump-{name}"]
+    register_case(
+        f"jring-{name}",
+        f"J-ring (EN 12350-12) of the seed's {name.replace('mix', 'Mix ')}: the slump flow "
+        f"through 16 bars of 18 mm on a 300 mm circle; SFJ, t500J, blocking step PJ",
+        _jring_geometry(),
+        dict(slump.defaults),
+        check=_check_jring,
+        fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
+    )
+
+
+_jring_mix("mix1")
+_jring_mix("mix2")
+
+def _check_lbox(cfg: Any) -> str | None:
+    g, dx = cfg.geometry, cfg.spacing_m
+    # five particles across the leg's 100 mm and the trough's 150 mm: dx <= 20 mm
+    coarse = check_resolution(cfg, ["leg_length_m", "trough_height_m"], particles_across=5)
+    if coarse:
+        return coarse
+    if not g.trough_height_m < g.leg_height_m:
+        return (f"geometry.trough_height_m = {_show(g.trough_height_m)}: must be lower than the leg, "
+                f"geometry.leg_height_m = {_show(g.leg_height_m)}")
+    if g.bars:
+        gap = (g.width_m - g.bars * g.bar_diameter_m) / (g.bars + 1)
+        if not gap > 0:
+            return (f"geometry.bars = {g.bars} of geometry.bar_diameter_m = {_show(g.bar_diameter_m)}: "
+                    f"do not fit across geometry.width_m = {_show(g.width_m)}")
+        # the mix must pass between the bars: two particles across each clear gap (20.5 mm
+        # for the standard's 3 bars, 29.5 mm for 2); a bar is at least one particle wide
+        if not dx <= 0.5 * gap * (1 + 1e-9):
+            return (f"spacing_m = {_show(dx)}: too coarse for the bars (clear gap {_num(gap)} m between "
+                    f"geometry.bars = {g.bars} of {_show(g.bar_diameter_m)} m across "
+                    f"{_show(g.width_m)} m; at most half the gap, {_num(0.5 * gap)} m)")
+    if g.gate_lift_time_s > 0 and not g.gate_lift_height_m >= 2 * dx:
+        return (f"geometry.gate_lift_height_m = {_show(g.gate_lift_height_m)}: must be at least two "
+                f"spacings, {_show(2 * dx)} m")
+    return None
+
+
+def _lbox_geometry() -> list[Param]:
+    """The geometry keys of the L-box cases (EN 12350-10)."""
+    return [_length("leg_length_m", 0.1, "length of the vertical leg along the trough (x)"),
+            _length("width_m", 0.2, "width of the leg and the trough (y)"),
+            _length("leg_height_m", 0.6, "height of the vertical leg, filled full with the mix"),
+            _length("trough_length_m", 0.7, "length of the horizontal trough from the gate"),
+            _length("trough_height_m", 0.15, "height of the trough's walls (open on top)"),
+            Param("geometry.bars", int, 3, "",
+                  "smooth vertical bars just downstream of the gate (3: 41 mm gaps; 2: 59 mm; 0: none)",
+                  choices=(0, 2, 3)),
+            _length("bar_diameter_m", 0.012, "diameter of the bars"),
+            Param("geometry.gate_lift_time_s", float, 1.0, "s",
+                  "time to lift the gate (a quick manual lift); 0 removes it at once", min=0.0),
+            _length("gate_lift_height_m", 0.15, "how far the gate is lifted (the trough's height)")]
+
+
+def _lbox_mix(name: str, lab: str):
+    from .mixes import seed_mix
+
+    mix = seed_mix(name)
+    register_case(
+        f"lbox-{name}",
+        f"L-box (EN 12350-10) of the seed's {name.replace('mix', 'Mix ')}, gate lifted, 3 bars "
+        f"(eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa inferred "
+        f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%); "
+        f"t200, t400, H1, H2, PL = H2/H1",
+        _lbox_geometry(),
+        {"fluid.density_kg_m3": round(mix.matrix_density_kg_m3, 2),
+         "fluid.viscosity_pa_s": mix.plastic_viscosity_pa_s,
+         "fluid.yield_stress_pa": round(mix.yield_stress_pa, 2),
+         "fibres.volume_fraction": mix.fibre_volume_fraction, "fibres.length_m": mix.fibre_length_m,
+         "fluid.aggregate_volume_fraction": round(mix.aggregate_volume_fraction, 4),
+         "fluid.aggregate_density_kg_m3": mix.aggregate_density_kg_m3,
+         # the slump's resolution (its 23,581 particles in 5.50 L): 51,000 in the 12 L leg
+         "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
+        check=_check_lbox,
+        fibre_room=_geometry_room("leg_length_m", "width_m", "leg_height_m"),
+    )
+
+
+_lbox_mix("mix1", "760 mm")
+_lbox_mix("mix2", "850 mm")

@@ -2,7 +2,7 @@
 computes its metrics against its reference."""
 from __future__ import annotations
 
-from . import dam_break, hydrostatic, poiseuille, shear_fibre, slump
+from . import dam_break, hydrostatic, jring, lbox, poiseuille, shear_fibre, slump
 
 BUILDERS = {
     "hydrostatic": hydrostatic,
@@ -11,4 +11,9 @@ BUILDERS = {
     "shear-fibre": shear_fibre,
     "slump-mix1": slump,
     "slump-mix2": slump,
+    "slump-bingham": slump,
+    "jring-mix1": jring,
+    "jring-mix2": jring,
+    "lbox-mix1": lbox,
+    "lbox-mix2": lbox,
 }
