@@ -14,6 +14,10 @@ start of a run) makes rank R, right after step S, meet
 - ``count``: its last particle that is no fibre end dropped.
 
 Unset (the normal case), nothing happens.
+
+``PARSPH_TEST_STEP_DELAY_S=D`` (:func:`step_delay_s`) makes every rank wait D seconds
+after each step, so that a test which signals a running process meets it at an early
+step whatever the machine's speed; the results do not change.
 """
 from __future__ import annotations
 
@@ -30,6 +34,21 @@ from .kinds import WALL
 
 FAULT_ENV = "PARSPH_TEST_FAULT"
 KINDS = ("exception", "nan", "cg", "escape", "fibre", "count")
+STEP_DELAY_ENV = "PARSPH_TEST_STEP_DELAY_S"
+
+
+def step_delay_s(environ=None) -> float:
+    """The wait after each step of ``PARSPH_TEST_STEP_DELAY_S``, s (0 when unset)."""
+    text = (os.environ if environ is None else environ).get(STEP_DELAY_ENV, "").strip()
+    if not text:
+        return 0.0
+    try:
+        delay = float(text)
+    except ValueError:
+        delay = -1.0
+    if not 0.0 <= delay < 60.0:
+        raise ValueError(f"{STEP_DELAY_ENV}={text!r}: expected seconds in [0, 60)")
+    return delay
 
 
 class InjectedFault(RuntimeError):

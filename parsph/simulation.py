@@ -16,7 +16,7 @@ from . import operators as op
 from .cases import BUILDERS
 from .checkpoint import Checkpointer, RunState, run_stream
 from .aggregates import tag_aggregates
-from .faults import Fault
+from .faults import Fault, step_delay_s
 from .fibres import fibre_count, place_fibres
 from .h5io import code_version
 from .health import HealthCheck, RunFailure, RunInterrupted, speed_limit
@@ -200,7 +200,7 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest) -> di
     x["health_reference"] = health.reference
     for key in RECORD_KEYS:
         x.setdefault(key, 0)
-    fault = Fault.from_env()
+    fault, delay = Fault.from_env(), step_delay_s()
     health_s = 0.0  # wall seconds in the checks, this rank, this run segment
     while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
                                                        or state.steps < cfg.solver.max_steps):
@@ -223,6 +223,8 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest) -> di
             ps, injected = fault.inject(ps, comm.rank, steps_new, state.dist.box, 2.0 * ph.h,
                                         cfg.fibres.length_m, ph.cg_maxiter)
             cg_failure = cg_failure or injected
+        if delay:
+            time.sleep(delay)
         t_check = time.perf_counter()
         verdict = health.check(ps, before, rep, t_new, steps_new, cg_failure, stop.requested)
         health_s += time.perf_counter() - t_check

@@ -201,18 +201,26 @@ def wait_for_checkpoint(proc, run_dir: Path, after_step: int, timeout: float) ->
         time.sleep(0.2)
 
 
-def start(out: Path, *sets: str) -> subprocess.Popen:
+#: the wait after each step of a run that a test interrupts: unloaded, a step takes
+#: 30 ms here and the run would be past step N before the signal arrives
+STEP_DELAY_S = 0.4
+
+
+def start(out: Path, *sets: str, status_dir: Path | None = None) -> subprocess.Popen:
+    env = {**mpirun.test_env(), "PARSPH_TEST_STEP_DELAY_S": str(STEP_DELAY_S)}
+    if status_dir:
+        env["PARSPH_TEST_STATUS_DIR"] = str(status_dir)
     return subprocess.Popen(cli("run", *CASE, *sets, "--out", out), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=mpirun.test_env(),
-                            start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
 
 
 def test_sigterm_checkpoints_then_restart_is_bitwise(tmp_path, reference):
     """SIGTERM to mpiexec (which forwards it to the ranks) after a few steps: the run
     finishes its step, writes a checkpoint of it and exits with status 4 and one message;
     a restart from it reaches step N bit for bit equal to the uninterrupted run."""
-    out = tmp_path / "run"
-    proc = start(out, "solver.max_steps=1000", "output.checkpoint_interval_s=0.04")
+    out, status = tmp_path / "run", tmp_path / "status"
+    proc = start(out, "solver.max_steps=1000", "output.checkpoint_interval_s=0.04",
+                 status_dir=status)
     try:
         wait_for_checkpoint(proc, out, 2, TIMEOUT_S)
         proc.send_signal(signal.SIGTERM)
@@ -221,7 +229,11 @@ def test_sigterm_checkpoints_then_restart_is_bitwise(tmp_path, reference):
         took = time.monotonic() - t0
     finally:
         kill_all(str(out))
-    assert proc.returncode == 4, err
+    # every rank exits with 4; MPICH 4.0.2's mpiexec, which took the SIGTERM itself and
+    # forwarded it, returns 4 or 0 (0 in 3 of 5 runs here, with both ranks at 4)
+    assert statuses(status) == {0: 4, 1: 4}, err
+    print(f"mpiexec's status after SIGTERM: {proc.returncode}")
+    assert proc.returncode in (4, 0), err
     m = re.fullmatch(r"parsph: stopped by SIGTERM after step (\d+), t = \S+ s; the checkpoint "
                      + re.escape(str(out / "checkpoint.h5")) + r" holds this state: 'parsph run "
                      r"--restart \S+' continues the run", err.strip())
