@@ -3,6 +3,7 @@
 ranks than cores, and projected to clusters.
 
 usage: python scripts/scaling_model.py [bench-results/slump.json]
+       (docs/slump-bench-2026-12-15.json holds the runs docs/scaling.md quotes)
 
 Per step, for N particles on P ranks, n = N/P owned by each:
 
@@ -23,6 +24,9 @@ Per step, for N particles on P ranks, n = N/P owned by each:
 - T_coarse = SOLVES (t_lu(nc) + nc 27 8 B / beta + alpha_r log2 P): E summed over the
   ranks and factored on every rank, once per solve (replicated work: it does not shrink
   with P).
+- More ranks than cores (this machine only): every synchronisation (a reduction or a
+  halo exchange) waits for a descheduled rank, t_wait each; t_wait is fitted to the
+  3-rank run and checked on the 4-rank run.
 
 Ghosts: slabs along x of a cube of N particles hold g = 2 L N^(2/3) (L = 2h/dx = 2.6
 layers each side), and stop serving once a slab is thinner than its halo (N^(1/3)/P < L);
@@ -51,6 +55,8 @@ SOLVES = 2
 COARSE_MAX = 3000
 #: the ghosts' share of an owned particle's cost (neighbour search and pair sums)
 KAPPA = 0.5
+#: the size the iteration counts are fitted about
+N_REF = 1e5
 
 #: networks: alpha (s per message), beta (bytes/s), alpha_r (s per reduction stage)
 NETWORKS = {
@@ -135,16 +141,24 @@ class Model:
         N = np.array(sorted(sizes))
         ip = np.array([sizes[k][0] for k in N])
         iv = np.array([sizes[k][1] for k in N])
-        self.ip_fit = np.polyfit(np.log(N), np.log(ip), 1)
-        self.iv_fit = np.polyfit(np.log(N), np.log(iv), 1)
+        # in log(N / N_REF), which keeps the fit well conditioned
+        self.ip_fit = np.polyfit(np.log(N / N_REF), np.log(ip), 1)
+        self.iv_fit = np.polyfit(np.log(N / N_REF), np.log(iv), 1)
+        self.t_wait = 0.0
 
     def per_particle(self, n: float) -> tuple[float, float, float]:
         x = math.log(n)
         return tuple(float(np.interp(x, self.log_n, c)) for c in (self.a, self.bp, self.bv))
 
     def iterations(self, N: float) -> tuple[float, float]:
-        return (math.exp(np.polyval(self.ip_fit, math.log(N))),
-                math.exp(np.polyval(self.iv_fit, math.log(N))))
+        return (math.exp(np.polyval(self.ip_fit, math.log(N / N_REF))),
+                math.exp(np.polyval(self.iv_fit, math.log(N / N_REF))))
+
+    @staticmethod
+    def power_law(fit) -> str:
+        """c N^e of a fit in log(N / N_REF)."""
+        e, b = fit
+        return f"{math.exp(b) / N_REF ** e:.3g} N^{e:.3f}"
 
     def step(self, N: float, P: int, net, cores: int | None = None, boxes: bool = False,
              ghosts: float | None = None) -> dict:
@@ -167,6 +181,7 @@ class Model:
         if ghosts is not None:
             g = ghosts
         k = max(1.0, P / cores) if cores else 1.0
+        oversubscribed = bool(cores) and P > cores
         work = k * n * (a + ip * bp + iv * bv) * (1 + KAPPA * g / n)
         messages = neighbours * (1 + ip + iv + HALO_OTHER)
         halo = messages * alpha + g * (GHOST_FIELDS_B + OTHER_REFRESH_B + 8 * ip + 24 * iv) / beta
@@ -174,9 +189,22 @@ class Model:
         reduce = (2 * (ip + iv) + REDUCE_OTHER) * alpha_r * stages
         nc = min(COARSE_MAX, N / 27.0)
         coarse = SOLVES * (t_lu(nc) + (nc * 27 * 8 / beta + alpha_r * stages if P > 1 else 0.0))
-        total = work + halo + reduce + coarse
+        syncs = (2 * (ip + iv) + REDUCE_OTHER) + (1 + ip + iv + HALO_OTHER)
+        wait = syncs * self.t_wait if oversubscribed else 0.0
+        total = work + halo + reduce + coarse + wait
         return {"total": total, "work": work, "halo": halo, "reduce": reduce, "coarse": coarse,
-                "ghost_share": g / n, "thin": thin, "ip": ip, "iv": iv}
+                "wait": wait, "syncs": syncs, "ghost_share": g / n, "thin": thin, "ip": ip, "iv": iv}
+
+    def fit_wait(self, rows: list[dict], cores: int, net) -> None:
+        """t_wait from the best run on cores + 1 ranks (the first oversubscribed count)."""
+        self.t_wait = 0.0
+        runs = [r for (label, ranks), r in best_runs(rows).items() if ranks == cores + 1]
+        if not runs:
+            return
+        r = min(runs, key=lambda r: r["particles"])
+        g = slump_ghosts(r["spacing_m"], r["ranks"])
+        d = self.step(r["particles"], r["ranks"], net, cores=cores, ghosts=g)
+        self.t_wait = max(r["wall_per_step_s"] - d["total"], 0.0) / d["syncs"]
 
 
 def main() -> None:
@@ -188,17 +216,20 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for p in m.points:
         print(f"| {p[0]:.3g} | {p[7]} on {p[8]} | {p[1]:.3g} | {p[2]:.3g} | {p[3]:.3g} |")
-    print(f"\nCG iterations per step: pressure {math.exp(m.ip_fit[1]):.3g} N^{m.ip_fit[0]:.3f}, "
-          f"viscous {math.exp(m.iv_fit[1]):.3g} N^{m.iv_fit[0]:.3f}")
+    print(f"\nCG iterations per step: pressure {m.power_law(m.ip_fit)}, "
+          f"viscous {m.power_law(m.iv_fit)}")
 
     here = NETWORKS["this machine (shared memory, MPICH)"]
+    m.fit_wait(rows, 2, here)
+    print(f"\nwaiting per synchronisation with more ranks than cores: {1e3 * m.t_wait:.1f} ms "
+          f"(fitted to the 3-rank run)")
     print("\n# check: every run of the benchmark, measured against the model (2 cores)")
     print("| case | particles | ranks | ghosts per rank | measured s/step (best of runs) | model s/step | model / measured |")
     print("|---|---|---|---|---|---|---|")
     for (label, ranks), r in sorted(best_runs(rows).items(), key=lambda kv: (kv[1]["particles"], kv[0][1])):
         g = slump_ghosts(r["spacing_m"], ranks) if ranks > 1 and r["particles"] < 5e5 else None
         t = m.step(r["particles"], ranks, here, cores=2, ghosts=g)["total"]
-        gs = f"{g:.0f}" if g is not None else "(a cube's)"
+        gs = "0" if ranks == 1 else (f"{g:.0f}" if g is not None else "(a cube's)")
         print(f"| {label} | {r['particles']} | {ranks} | {gs} | {r['wall_per_step_s']:.3f} | {t:.3f} | "
               f"{t / r['wall_per_step_s']:.2f} |")
 
