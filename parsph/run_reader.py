@@ -6,7 +6,9 @@ The file contract (written by the solver):
   (n,) int8 (0 fluid, 1 wall, 2 fibre end, 3 aggregate, :mod:`parsph.kinds`), ``group``
   (n,) int64 (the fibre a particle belongs to, -1 for none);
 - a group ``fibres`` with ``ends`` (nf, 2) int64 particle ids and the attributes
-  ``length_m``, ``diameter_m``, ``volume_fraction``;
+  ``length_m``, ``diameter_m``, ``volume_fraction`` (the mix's) and
+  ``volume_fraction_simulated`` (the share of the mix's volume the simulated fibres make
+  up, which the section count is set against when the file has it);
 - the file attribute ``spacing_m``.
 
 When ``fibres/ends`` is missing the pairs are built from ``group`` (the two particles
@@ -45,7 +47,8 @@ class FibreState:
         Positions of the two ends of each fibre (m).
     length_m, diameter_m, volume_fraction : float
     volume_fraction_source : str
-        ``"file"`` or ``"estimated"`` (see the module notes).
+        ``"file, of the simulated fibres"``, ``"file"`` or ``"estimated"`` (see the
+        module notes).
     spacing_m : float or None
         Particle spacing dx (None when the file does not say).
     x_m : (n, 3) array, kind : (n,) int8 array
@@ -149,6 +152,7 @@ def _read_fibres(f, path: Path) -> FibreState:
     length = _attr(fib, "length_m")
     diameter = _attr(fib, "diameter_m")
     vf = _attr(fib, "volume_fraction")
+    vf_simulated = _attr(fib, "volume_fraction_simulated")
     spacing = _attr(f, "spacing_m")
     a, b = x[ends[:, 0]], x[ends[:, 1]]
     if np.any(np.all(a == b, axis=1)):
@@ -158,7 +162,9 @@ def _read_fibres(f, path: Path) -> FibreState:
     if length is None or length <= 0:
         length = float(np.mean(np.linalg.norm(b - a, axis=1)))
     source = "file"
-    if vf is None or vf <= 0:
+    if vf_simulated is not None and vf_simulated > 0:
+        vf, source = vf_simulated, "file, of the simulated fibres"
+    elif vf is None or vf <= 0:
         concrete = int(np.sum(kind != WALL))
         if spacing is None or concrete == 0:
             vf, source = float("nan"), "unknown"

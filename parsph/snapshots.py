@@ -45,7 +45,7 @@ from decomposition.groups import group_members
 from . import xdmf
 from .h5check import check_snapshot, open_h5, reading
 from .h5io import code_version, write_by_id, write_concatenated
-from .kinds import NAMES as KIND_NAMES
+from .kinds import NAMES as KIND_NAMES, WALL
 
 #: the per-particle datasets of a snapshot and their units ("id" is the global id)
 SNAPSHOT_FIELDS = {"x": "m", "v": "m/s", "p": "Pa", "eta": "Pa s", "gdot": "1/s", "kind": "",
@@ -108,6 +108,13 @@ def write_fibres(f: h5py.File, ps: ParticleSet, n_total: int, cfg, comm: MPI.Com
     g.attrs["length_m"] = cfg.fibres.length_m
     g.attrs["diameter_m"] = cfg.fibres.diameter_m
     g.attrs["volume_fraction"] = cfg.fibres.volume_fraction
+    # the share of the mix's volume the simulated fibres make up: the seed's count rule
+    # (or fibres.count) gives other fibre counts than the mix's Vf, and it is this one that
+    # a section's fibre count must be set against
+    mix = ps["kind"] != WALL
+    mix_volume = comm.allreduce(float(ps["vol"][mix].sum()))
+    fibre_volume = nf * 0.25 * np.pi * cfg.fibres.diameter_m ** 2 * cfg.fibres.length_m
+    g.attrs["volume_fraction_simulated"] = fibre_volume / mix_volume if mix_volume > 0 else 0.0
     return nf
 
 

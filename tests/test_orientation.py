@@ -371,6 +371,12 @@ def test_load_fibres_with_and_without_ends(tmp_path):
         np.testing.assert_array_equal(fs.ends_b_m, b)
         assert (fs.length_m, fs.diameter_m, fs.volume_fraction) == (L_M, D_M, 0.01)
         assert fs.volume_fraction_source == "file" and fs.spacing_m == 0.01
+    # the simulated fibres' share, when the file has it, before the mix's V_f
+    path = write_run(tmp_path / "simulated", a, b, matrix=matrix)
+    with h5py.File(path / "final_state.h5", "a") as f:
+        f["fibres"].attrs["volume_fraction_simulated"] = 2.5e-4
+    fs = load_fibres(path)
+    assert (fs.volume_fraction, fs.volume_fraction_source) == (2.5e-4, "file, of the simulated fibres")
     # no length or volume fraction attributes: the measured length, the estimated V_f
     path = write_run(tmp_path / "noattrs", a, b, matrix=matrix, vf=0.0)
     fs = load_fibres(path)

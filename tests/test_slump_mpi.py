@@ -24,7 +24,14 @@ def test_cone_lift_releases_the_mix(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     with h5py.File(out / "final_state.h5", "r") as f:
         x, v, kind = f["x"][()], f["v"][()], f["kind"][()]
+        vf_file = f["fibres"].attrs["volume_fraction"], f["fibres"].attrs["volume_fraction_simulated"]
     mix = kind != WALL
+    # the mix's Vf, and the share the simulated fibres make up (which `parsph
+    # orientation` sets a section's count against): nf L pi d^2/4 over the mix's volume
+    assert vf_file[0] == 0.005
+    assert vf_file[1] == pytest.approx(s["fibre_volume_fraction_simulated"], rel=1e-9)
+    assert vf_file[1] == pytest.approx(s["fibres"] * 0.03 * np.pi * 0.00055 ** 2 / 4
+                                       / (mix.sum() * 0.0185 ** 3), rel=0.05)
     # the seed's rule: round(Vf x the mix particles), the ends among them
     assert s["fibres"] == round(0.005 * mix.sum()) == (kind == FIBRE_END).sum() // 2 > 0
     assert s["fibre_length_error_max"] < 1e-6
