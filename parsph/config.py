@@ -334,6 +334,11 @@ SCHEMA: tuple[Param, ...] = (
           min=0.0, max=0.6),
     Param("fluid.aggregate_density_kg_m3", float, 2700.0, "kg/m^3",
           "particle density of the coarse aggregate", min=0.0, min_inclusive=False),
+    Param("fluid.lab_slump_flow_m", float, 0.0, "m",
+          "the mix's laboratory slump flow SF, reported beside the simulated spread (0: unknown)",
+          min=0.0),
+    Param("fluid.lab_t500_s", float, 0.0, "s",
+          "the mix's laboratory t500, reported beside the simulated one (0: unknown)", min=0.0),
     Param("solver.cfl", float, 0.2, "", "CFL number", min=0.0, max=1.0, min_inclusive=False),
     Param("solver.dt_max_s", float, 1e-2, "s", "largest time step", min=0.0, min_inclusive=False),
     Param("solver.pressure_rtol", float, 1e-8, "", "relative residual of the pressure CG",
@@ -759,8 +764,48 @@ def _flatten_mapping(data: Mapping[str, Any]) -> list[tuple[str, Any]]:
     return out
 
 
+#: the cases whose material is a concrete mix: a document may give it as a ``[mix]`` table
+MIX_CASE_PREFIXES = ("slump-", "jring-", "lbox-")
+
+
+def mix_changes(mix: Any) -> dict[str, Any]:
+    """The keys a mix (:class:`parsph.mixes.Mix`) sets: the matrix density, the plastic
+    viscosity, the yield stress inferred from the lab spread, the fibres, the coarse
+    aggregate and the lab's slump flow and t500."""
+    return {"fluid.density_kg_m3": round(mix.matrix_density_kg_m3, 2),
+            "fluid.viscosity_pa_s": mix.plastic_viscosity_pa_s,
+            "fluid.yield_stress_pa": round(mix.yield_stress_pa, 2),
+            "fibres.volume_fraction": mix.fibre_volume_fraction, "fibres.length_m": mix.fibre_length_m,
+            "fluid.aggregate_volume_fraction": round(mix.aggregate_volume_fraction, 4),
+            "fluid.aggregate_density_kg_m3": mix.aggregate_density_kg_m3,
+            "fluid.lab_slump_flow_m": mix.lab_spread_m, "fluid.lab_t500_s": mix.lab_t500_s}
+
+
+def _document_mix(data: Mapping[str, Any], case: str, pre: str) -> dict[str, Any]:
+    """The keys set by a document's ``[mix]`` table (a user-defined mix, with the rows of
+    ``data/seed_mixes.csv`` as its keys), or none."""
+    if "mix" not in data:
+        return {}
+    table = data["mix"]
+    if not case.startswith(MIX_CASE_PREFIXES):
+        raise ConfigError(f"{pre}a [mix] table is for the concrete cases (slump-*, jring-*, "
+                          f"lbox-*), not {case!r}", "mix")
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{pre}mix = {_show(table)}: must be a table of the quantities of "
+                          f"data/seed_mixes.csv", "mix")
+    from .mixes import MixError, user_mix
+
+    try:
+        return mix_changes(user_mix(str(table.get("name", "user")),
+                                    {k: v for k, v in table.items() if k != "name"}))
+    except MixError as e:
+        raise ConfigError(pre + str(e), "mix") from None
+
+
 def _document_changes(data: Mapping[str, Any], source: str | None) -> tuple[str, dict[str, Any]]:
-    """The case named by a document and its (known) dotted keys -> values."""
+    """The case named by a document and its (known) dotted keys -> values; a ``[mix]``
+    table sets the mix's keys first (:func:`mix_changes`), which the document's own keys
+    override."""
     pre = f"{source}: " if source else ""
     if "case" not in data:
         raise ConfigError(f"{pre}missing top-level key 'case' naming the built-in case it "
@@ -770,8 +815,8 @@ def _document_changes(data: Mapping[str, Any], source: str | None) -> tuple[str,
     except ConfigError as e:
         raise ConfigError(pre + e.message, "case") from None
     params = case_params(case)
-    changes: dict[str, Any] = {}
-    for k, v in _flatten_mapping(data):
+    changes: dict[str, Any] = _document_mix(data, case, pre)
+    for k, v in _flatten_mapping({k: v for k, v in data.items() if k != "mix"}):
         if k not in params:
             raise ConfigError(pre + _unknown_key_message(k, params, case), k)
         changes[k] = v
@@ -1283,12 +1328,7 @@ def _slump_mix(name: str, lab: str):
         f"(eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa inferred "
         f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%)",
         _slump_geometry(),
-        {"fluid.density_kg_m3": round(mix.matrix_density_kg_m3, 2),
-         "fluid.viscosity_pa_s": mix.plastic_viscosity_pa_s,
-         "fluid.yield_stress_pa": round(mix.yield_stress_pa, 2),
-         "fibres.volume_fraction": mix.fibre_volume_fraction, "fibres.length_m": mix.fibre_length_m,
-         "fluid.aggregate_volume_fraction": round(mix.aggregate_volume_fraction, 4),
-         "fluid.aggregate_density_kg_m3": mix.aggregate_density_kg_m3,
+        {**mix_changes(mix),
          # the paper's resolution: 23,581 particles in the 5.50 L cone
          "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
         check=_check_slump,
@@ -1421,12 +1461,7 @@ def _lbox_mix(name: str, lab: str):
         f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%); "
         f"t200, t400, H1, H2, PL = H2/H1",
         _lbox_geometry(),
-        {"fluid.density_kg_m3": round(mix.matrix_density_kg_m3, 2),
-         "fluid.viscosity_pa_s": mix.plastic_viscosity_pa_s,
-         "fluid.yield_stress_pa": round(mix.yield_stress_pa, 2),
-         "fibres.volume_fraction": mix.fibre_volume_fraction, "fibres.length_m": mix.fibre_length_m,
-         "fluid.aggregate_volume_fraction": round(mix.aggregate_volume_fraction, 4),
-         "fluid.aggregate_density_kg_m3": mix.aggregate_density_kg_m3,
+        {**mix_changes(mix),
          # the slump's resolution (its 23,581 particles in 5.50 L): 51,000 in the 12 L leg
          "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
         check=_check_lbox,

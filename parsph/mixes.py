@@ -1,5 +1,7 @@
 r"""The seed paper's mixes (Deeb, Karihaloo & Kulasegaram 2014, Tables 1 and 2) as the
-material parameters of a case, from ``data/seed_mixes.csv``.
+material parameters of a case, from ``data/seed_mixes.csv``; a user-defined mix
+(:func:`user_mix`, the ``[mix]`` table of a TOML configuration) has the same quantities
+and goes through the same rules.
 
 - **Plastic viscosity**: Table 1 (42.1 and 54.3 Pa s).
 - **Density**: the table's constituent masses are per m^3 of concrete; the matrix
@@ -80,13 +82,70 @@ def _table() -> dict[str, dict[str, float]]:
     return {mix: {r[0]: float(r[i]) for r in rows[1:]} for i, mix in enumerate(head) if i >= 2}
 
 
+#: the constituents of a mix, kg per m^3 of concrete (the rows of ``data/seed_mixes.csv``)
+CONSTITUENTS = ("cement", "micro_silica", "ggbs", "limestone_powder_lt_2mm",
+                "coarse_aggregate_crushed_limestone_lt_10mm", "sand_lt_2mm", "quartz_sand_9_300um",
+                "quartz_sand_250_600um", "water")
+#: the other quantities a mix needs, with their units (as in the table)
+QUANTITIES = {**{k: "kg" for k in CONSTITUENTS}, "fibre_volume_fraction": "percent",
+              "fibre_length": "mm", "superplasticiser_over_water": "-", "flow_spread": "mm",
+              "t500": "s", "plastic_viscosity": "Pa s"}
+#: rows of the table a mix may carry that parsph does not use
+IGNORED = ("water_over_binder", "compressive_strength_28d", "simulated_particles",
+           "simulated_fibres", "simulated_fibre_end_particles")
+
+
+class MixError(ValueError):
+    """A user-defined mix table that cannot be used: the message names the quantity."""
+
+
 def seed_mix(name: str) -> Mix:
     """``mix1`` or ``mix2`` of the seed paper."""
-    t = _table()[name]
-    binder_etc = ("cement", "micro_silica", "ggbs", "limestone_powder_lt_2mm",
-                  "coarse_aggregate_crushed_limestone_lt_10mm", "sand_lt_2mm", "quartz_sand_9_300um",
-                  "quartz_sand_250_600um", "water")
-    matrix = sum(t[k] for k in binder_etc) + t["superplasticiser_over_water"] * t["water"]
+    return mix_from_quantities(name, _table()[name])
+
+
+def user_mix(name: str, table) -> Mix:
+    """A mix from a table of the quantities of ``data/seed_mixes.csv`` (the ``[mix]``
+    table of a TOML configuration), in the table's units: every one of :data:`QUANTITIES`
+    is required; the rows of :data:`IGNORED` are allowed and not used. Raises MixError."""
+    import difflib
+
+    known = (*QUANTITIES, *IGNORED)
+    for k in table:
+        if k not in known:
+            close = difflib.get_close_matches(k, known, n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else f" (known: {', '.join(QUANTITIES)})"
+            raise MixError(f"mix.{k}: not a quantity of a mix{hint}")
+    missing = [k for k in QUANTITIES if k not in table]
+    if missing:
+        raise MixError(f"mix: missing {', '.join(missing)} (the rows of data/seed_mixes.csv, "
+                       f"in its units)")
+    values = {}
+    for k, unit in QUANTITIES.items():
+        v = table[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise MixError(f"mix.{k} = {v!r}: must be a number [{unit}]")
+        if v < 0:
+            raise MixError(f"mix.{k} = {v!r}: must be at least 0 [{unit}]")
+        values[k] = float(v)
+    for k in ("plastic_viscosity", "flow_spread", "fibre_length", "water"):
+        if not values[k] > 0:
+            raise MixError(f"mix.{k} = {table[k]!r}: must be above 0 [{QUANTITIES[k]}]")
+    if not values["fibre_volume_fraction"] < 20:
+        raise MixError(f"mix.fibre_volume_fraction = {table['fibre_volume_fraction']!r}: must be "
+                       f"below 20 [percent]")
+    mix = mix_from_quantities(name, values)
+    if not mix.aggregate_volume_fraction <= 0.6:
+        raise MixError(f"mix.coarse_aggregate_crushed_limestone_lt_10mm = "
+                       f"{table['coarse_aggregate_crushed_limestone_lt_10mm']!r}: at "
+                       f"{LIMESTONE_DENSITY:g} kg/m^3 that is {100 * mix.aggregate_volume_fraction:.0f}% "
+                       f"of the volume, above 60%")
+    return mix
+
+
+def mix_from_quantities(name: str, t) -> Mix:
+    """The material parameters of a mix from its quantities (module docstring)."""
+    matrix = sum(t[k] for k in CONSTITUENTS) + t["superplasticiser_over_water"] * t["water"]
     vf = t["fibre_volume_fraction"] / 100.0
     density = matrix + vf * STEEL_DENSITY
     spread = t["flow_spread"] / 1000.0

@@ -112,7 +112,9 @@ def write_fibres(f: h5py.File, ps: ParticleSet, n_total: int, cfg, comm: MPI.Com
     # (or fibres.count) gives other fibre counts than the mix's Vf, and it is this one that
     # a section's fibre count must be set against
     mix = ps["kind"] != WALL
-    mix_volume = comm.allreduce(float(ps["vol"][mix].sum()))
+    # (a particle set without volumes, as some tests write, counts dx^3 a particle)
+    local = float(ps["vol"][mix].sum()) if "vol" in ps else int(mix.sum()) * cfg.spacing_m ** 3
+    mix_volume = comm.allreduce(local)
     fibre_volume = nf * 0.25 * np.pi * cfg.fibres.diameter_m ** 2 * cfg.fibres.length_m
     g.attrs["volume_fraction_simulated"] = fibre_volume / mix_volume if mix_volume > 0 else 0.0
     return nf

@@ -742,3 +742,67 @@ def test_random_documents_only_raise_config_error(doc):
         assert e.message.startswith("doc.toml: ") and "\n" not in e.message
         return
     assert isinstance(cfg, Config)
+
+
+# ---------------------------------------------------------------------------
+# a user-defined mix: a [mix] table with the rows of data/seed_mixes.csv
+# ---------------------------------------------------------------------------
+
+def _mix_toml(path, case="slump-mix1", extra="", **changes):
+    from parsph.mixes import _table
+
+    rows = {**_table()["mix1"], **changes}
+    body = "\n".join(f"{k} = {v!r}" for k, v in rows.items() if v is not None)
+    path.write_text(f'case = "{case}"\n{extra}\n[mix]\nname = "mine"\n{body}\n')
+    return str(path)
+
+
+def test_user_mix_table_equal_to_mix1_gives_the_built_in_case(tmp_path):
+    """Mix 1's own rows as a [mix] table give exactly the built-in slump-mix1."""
+    mine = load_config(_mix_toml(tmp_path / "m.toml")).to_dict()
+    assert mine == load_config("slump-mix1").to_dict()
+
+
+def test_user_mix_sets_the_material(tmp_path):
+    """A stiffer Mix 1 (SF 650 mm, t500 4.5 s, eta 60 Pa s, 1% fibres): tau0 from its spread
+    by Roussel & Coussot at the density with the fibres, and the lab figures reported;
+    a key of the document itself overrides the mix's."""
+    from parsph.mixes import cone_volume, yield_stress_from_spread
+
+    cfg = load_config(_mix_toml(tmp_path / "m.toml", flow_spread=650, t500=4.5,
+                                plastic_viscosity=60, fibre_volume_fraction=1.0))
+    rho = 2465.32 + 0.01 * 7850
+    assert cfg.fluid.viscosity_pa_s == 60 and cfg.fibres.volume_fraction == 0.01
+    assert cfg.fluid.density_kg_m3 == pytest.approx(2465.32)
+    assert cfg.fluid.yield_stress_pa == pytest.approx(yield_stress_from_spread(0.65, rho), abs=0.005)
+    assert cfg.fluid.yield_stress_pa == pytest.approx(
+        225 * rho * 9.81 * cone_volume() ** 2 / (128 * math.pi ** 2 * 0.325 ** 5), abs=0.005)
+    assert (cfg.fluid.lab_slump_flow_m, cfg.fluid.lab_t500_s) == (0.65, 4.5)
+    assert cfg.fluid.aggregate_volume_fraction == round(833 / 2700, 4)
+    over = load_config(_mix_toml(tmp_path / "o.toml", extra="[fluid]\nyield_stress_pa = 20.0",
+                                 flow_spread=650))
+    assert over.fluid.yield_stress_pa == 20.0 and over.fluid.lab_slump_flow_m == 0.65
+
+
+@pytest.mark.parametrize("case,changes,extra,message", [
+    ("slump-mix1", {"cemnt": 500}, "", "mix.cemnt: not a quantity of a mix; did you mean 'cement'?"),
+    ("slump-mix1", {"water": None}, "", "mix: missing water (the rows of data/seed_mixes.csv, in its units)"),
+    ("slump-mix1", {"sand_lt_2mm": -5}, "", "mix.sand_lt_2mm = -5: must be at least 0 [kg]"),
+    ("slump-mix1", {"flow_spread": "760 mm"}, "", "mix.flow_spread = '760 mm': must be a number [mm]"),
+    ("slump-mix1", {"plastic_viscosity": 0}, "", "mix.plastic_viscosity = 0: must be above 0 [Pa s]"),
+    ("dam-break", {}, "", "a [mix] table is for the concrete cases (slump-*, jring-*, lbox-*), not 'dam-break'"),
+])
+def test_user_mix_errors(tmp_path, case, changes, extra, message):
+    path = _mix_toml(tmp_path / "bad.toml", case=case, extra=extra, **changes)
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    assert e.value.message == f"{path}: {message}"
+
+
+def test_user_mix_error_on_the_command_line(tmp_path):
+    """The CLI turns a bad mix table into one line and exit status 2."""
+    path = _mix_toml(tmp_path / "bad.toml", cemnt=1)
+    r = subprocess.run([sys.executable, "-m", "parsph.cli", "config", path], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip() == f"parsph: error: {path}: mix.cemnt: not a quantity of a mix; did you mean 'cement'?"

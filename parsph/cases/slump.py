@@ -226,12 +226,13 @@ def metrics(ps, dist, cfg, history) -> dict:
         out["roussel_coussot_radius_m"] = radius
         out["spread_radius_error"] = (0.5 * mean_d - radius) / radius
     out.update(rest_state(ps, dist, cfg, 0.5 * mean_d))
-    name = cfg.case.removeprefix("slump-")
-    if name in ("mix1", "mix2"):
-        from ..mixes import seed_mix
-
-        mix = seed_mix(name)
-        out["lab_final_spread_m"], out["lab_t500_s"] = mix.lab_spread_m, mix.lab_t500_s
+    # the lab's slump flow and t500 beside the slump's (not the J-ring's: the lab
+    # measured them without the ring)
+    if cfg.case.startswith("slump-"):
+        if cfg.fluid.lab_slump_flow_m > 0:
+            out["lab_final_spread_m"] = cfg.fluid.lab_slump_flow_m
+        if cfg.fluid.lab_t500_s > 0:
+            out["lab_t500_s"] = cfg.fluid.lab_t500_s
     return out
 
 
