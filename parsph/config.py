@@ -1318,15 +1318,20 @@ def _slump_geometry() -> list[Param]:
                   "skin of the mix with the cone")]
 
 
-def _slump_mix(name: str, lab: str):
+def _mix_summary(mix: Any) -> str:
+    """One line on a seed mix's material, for the case descriptions."""
+    return (f"eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa "
+            f"inferred from the lab spread {1e3 * mix.lab_spread_m:.0f} mm by Roussel & Coussot, "
+            f"Vf = {100 * mix.fibre_volume_fraction:g}%")
+
+
+def _slump_mix(name: str):
     from .mixes import seed_mix
 
     mix = seed_mix(name)
     register_case(
         f"slump-{name}",
-        f"slump flow (EN 12350-8) of the seed's {name.replace('mix', 'Mix ')} "
-        f"(eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa inferred "
-        f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%)",
+        f"slump flow (EN 12350-8) of the seed's {name.replace('mix', 'Mix ')} ({_mix_summary(mix)})",
         _slump_geometry(),
         {**mix_changes(mix),
          # the paper's resolution: 23,581 particles in the 5.50 L cone
@@ -1336,8 +1341,8 @@ def _slump_mix(name: str, lab: str):
     )
 
 
-_slump_mix("mix1", "760 mm")
-_slump_mix("mix2", "850 mm")
+_slump_mix("mix1")
+_slump_mix("mix2")
 register_case(
     "slump-bingham",
     "Roussel & Coussot check: a Bingham fluid without fibres slumps from the Abrams cone; "
@@ -1450,16 +1455,14 @@ def _lbox_geometry() -> list[Param]:
             _length("gate_lift_height_m", 0.15, "how far the gate is lifted (the trough's height)")]
 
 
-def _lbox_mix(name: str, lab: str):
+def _lbox_mix(name: str):
     from .mixes import seed_mix
 
     mix = seed_mix(name)
     register_case(
         f"lbox-{name}",
         f"L-box (EN 12350-10) of the seed's {name.replace('mix', 'Mix ')}, gate lifted, 3 bars "
-        f"(eta = {mix.plastic_viscosity_pa_s} Pa s, tau0 = {mix.yield_stress_pa:.1f} Pa inferred "
-        f"from the lab spread {lab} by Roussel & Coussot, Vf = {100 * mix.fibre_volume_fraction:g}%); "
-        f"t200, t400, H1, H2, PL = H2/H1",
+        f"({_mix_summary(mix)}); t200, t400, H1, H2, PL = H2/H1",
         _lbox_geometry(),
         {**mix_changes(mix),
          # the slump's resolution (its 23,581 particles in 5.50 L): 51,000 in the 12 L leg
@@ -1469,5 +1472,5 @@ def _lbox_mix(name: str, lab: str):
     )
 
 
-_lbox_mix("mix1", "760 mm")
-_lbox_mix("mix2", "850 mm")
+_lbox_mix("mix1")
+_lbox_mix("mix2")

@@ -57,6 +57,14 @@ def fibre_volume(cfg) -> float:
     return np.pi * cfg.fibres.diameter_m ** 2 * cfg.fibres.length_m / 4.0
 
 
+def simulated_volume_fraction(cfg, n_fibres: int, mix_volume_m3: float) -> float:
+    """The share of the mix's volume that the simulated fibres make up,
+    n_f pi d_f^2 L0 / 4 over the mix's volume (0 for no mix). The seed's count rule (or
+    fibres.count) gives other counts than the mix's Vf: it is this share that a section's
+    fibre count must be set against."""
+    return n_fibres * fibre_volume(cfg) / mix_volume_m3 if mix_volume_m3 > 0 else 0.0
+
+
 def end_mass(cfg, matrix_mass: np.ndarray, matrix_density: np.ndarray) -> np.ndarray:
     """The mass of an end particle that replaces a matrix particle (module docstring)."""
     return matrix_mass + 0.5 * (cfg.fibres.density_kg_m3 - matrix_density) * fibre_volume(cfg)

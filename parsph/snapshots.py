@@ -43,6 +43,7 @@ from decomposition.blocks import to_key_blocks
 from decomposition.groups import group_members
 
 from . import xdmf
+from .fibres import simulated_volume_fraction
 from .h5check import check_snapshot, open_h5, reading
 from .h5io import code_version, write_by_id, write_concatenated
 from .kinds import NAMES as KIND_NAMES, WALL
@@ -108,15 +109,8 @@ def write_fibres(f: h5py.File, ps: ParticleSet, n_total: int, cfg, comm: MPI.Com
     g.attrs["length_m"] = cfg.fibres.length_m
     g.attrs["diameter_m"] = cfg.fibres.diameter_m
     g.attrs["volume_fraction"] = cfg.fibres.volume_fraction
-    # the share of the mix's volume the simulated fibres make up: the seed's count rule
-    # (or fibres.count) gives other fibre counts than the mix's Vf, and it is this one that
-    # a section's fibre count must be set against
-    mix = ps["kind"] != WALL
-    # (a particle set without volumes, as some tests write, counts dx^3 a particle)
-    local = float(ps["vol"][mix].sum()) if "vol" in ps else int(mix.sum()) * cfg.spacing_m ** 3
-    mix_volume = comm.allreduce(local)
-    fibre_volume = nf * 0.25 * np.pi * cfg.fibres.diameter_m ** 2 * cfg.fibres.length_m
-    g.attrs["volume_fraction_simulated"] = fibre_volume / mix_volume if mix_volume > 0 else 0.0
+    mix_volume = comm.allreduce(float(ps["vol"][ps["kind"] != WALL].sum()))
+    g.attrs["volume_fraction_simulated"] = simulated_volume_fraction(cfg, nf, mix_volume)
     return nf
 
 

@@ -34,6 +34,7 @@ cubic boxes hold g = (n^(1/3) + 2L)^3 - n.
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -71,11 +72,10 @@ def t_lu(nc: float) -> float:
     return 0.010 * (nc / 1581.0) ** 2
 
 
-def slump_ghosts(spacing_m: float, P: int) -> float:
-    """Ghosts per rank of the slump's first step on P slabs along x: the particles that
-    take part in the step (the mix, and the walls within a kernel support of it) cut into
-    P slabs of equal count, each rank's ghosts those within the support beyond its faces.
-    (The slump's cut faces are much smaller than a cube's of the same count.)"""
+@functools.lru_cache(maxsize=None)
+def _slump_active(spacing_m: float) -> tuple[np.ndarray, float]:
+    """The x of the slump's particles that take part in its first step (the mix, and
+    the walls within a kernel support of it), and the support, m (built once a spacing)."""
     from parsph.cases import BUILDERS
     from parsph.config import load_config
     from parsph.kinds import WALL
@@ -86,9 +86,17 @@ def slump_ghosts(spacing_m: float, P: int) -> float:
     support = 2.0 * cfg.h_over_dx * spacing_m
     mix = x[kind != WALL]
     lo, hi = mix.min(axis=0) - support, mix.max(axis=0) + support
-    active = x[np.all((x >= lo) & (x <= hi), axis=1)]
-    cuts = np.quantile(active[:, 0], np.arange(1, P) / P)
-    ghosts = sum(((active[:, 0] > c - support) & (active[:, 0] < c + support)).sum() for c in cuts)
+    return x[np.all((x >= lo) & (x <= hi), axis=1), 0], support
+
+
+def slump_ghosts(spacing_m: float, P: int) -> float:
+    """Ghosts per rank of the slump's first step on P slabs along x: the particles that
+    take part in the step cut into P slabs of equal count, each rank's ghosts those
+    within the support beyond its faces. (The slump's cut faces are much smaller than a
+    cube's of the same count.)"""
+    active, support = _slump_active(spacing_m)
+    cuts = np.quantile(active, np.arange(1, P) / P)
+    ghosts = sum(((active > c - support) & (active < c + support)).sum() for c in cuts)
     return float(ghosts) / P
 
 

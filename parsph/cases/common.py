@@ -93,3 +93,30 @@ def plane_channel_estimate(cfg, layers: int) -> Estimate:
     fluid = lattice_count((0, -H, 0), (L, H, D), dx)
     wall = lattice_count((0, -H - t, 0), (L, -H, D), dx) + lattice_count((0, H, 0), (L, H + t, D), dx)
     return Estimate(fluid, wall, (L, 2 * H, D))
+
+
+#: the per-particle flag of the walls that a case moves (the slump's cone, the L-box's
+#: gate): 1 moving, 0 fixed
+MOVING = "moving_wall"
+
+
+def lift_speed_m_s(height_m: float, time_s: float) -> float:
+    """The speed of a wall lifted by ``height_m`` in ``time_s`` (0 for an instant
+    removal, ``time_s`` = 0), m/s."""
+    return height_m / time_s if time_s > 0 else 0.0
+
+
+def set_lift_velocity(ps, t: float, height_m: float, time_s: float) -> None:
+    """The moving walls rise at ``height_m / time_s`` while ``t`` is within the lift and
+    stand still after it (the velocity holds over the coming step, which starts at t)."""
+    moving = ps[MOVING] == 1
+    if not moving.any():
+        return
+    lifting = t < time_s * (1 - 1e-12)
+    ps["v"][moving] = (0.0, 0.0, lift_speed_m_s(height_m, time_s) if lifting else 0.0)
+
+
+def lift_max_step(t: float, time_s: float) -> float:
+    """The longest step that does not carry a lifted wall past the end of its lift."""
+    left = time_s - t
+    return left if left > 1e-12 else np.inf

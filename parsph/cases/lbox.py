@@ -37,7 +37,7 @@ from decomposition import Box
 
 from ..geometry import box_wall_normals, lattice
 from ..kinds import WALL
-from .common import Estimate, particle_fields
+from .common import MOVING, Estimate, lift_max_step, lift_speed_m_s, particle_fields, set_lift_velocity
 
 WALL_LAYERS = 3
 #: the front is the largest x of the mix within this many spacings of the floor
@@ -49,8 +49,6 @@ GAP_LAYERS = 1.5
 REST_RATE_M_S = 1e-3
 REST_WINDOW_S = 0.5
 FRONT_MARKS_M = (0.2, 0.4)
-#: the field that tells the gate's wall particles (1) from the fixed walls (0)
-MOVING = "moving_wall"
 #: zones of equal length along the trough for the homogeneity (the leg is one more)
 TROUGH_ZONES = 4
 
@@ -198,24 +196,17 @@ def estimate(cfg) -> Estimate:
 
 
 def lift_speed(cfg) -> float:
-    g = cfg.geometry
-    return g.gate_lift_height_m / g.gate_lift_time_s if g.gate_lift_time_s > 0 else 0.0
+    return lift_speed_m_s(cfg.geometry.gate_lift_height_m, cfg.geometry.gate_lift_time_s)
 
 
 def wall_velocity(ps, t: float, cfg) -> None:
-    """The gate rises at lift_height / lift_time during the lift and then stops (the
-    velocity holds over the coming step, which starts at t)."""
-    moving = ps[MOVING] == 1
-    if not moving.any():
-        return
-    lifting = t < cfg.geometry.gate_lift_time_s * (1 - 1e-12)
-    ps["v"][moving] = (0.0, 0.0, lift_speed(cfg) if lifting else 0.0)
+    """The gate rises during the lift, then stops (:func:`.common.set_lift_velocity`)."""
+    set_lift_velocity(ps, t, cfg.geometry.gate_lift_height_m, cfg.geometry.gate_lift_time_s)
 
 
 def max_step(t: float, cfg) -> float:
     """The time step may not carry the gate past the end of its lift."""
-    left = cfg.geometry.gate_lift_time_s - t
-    return left if left > 1e-12 else np.inf
+    return lift_max_step(t, cfg.geometry.gate_lift_time_s)
 
 
 def front_m(ps, dist, cfg) -> float:

@@ -22,7 +22,7 @@ from decomposition import Box
 
 from ..geometry import lattice
 from ..kinds import FIBRE_END, FLUID, WALL
-from .common import Estimate, particle_fields
+from .common import MOVING, Estimate, lift_max_step, lift_speed_m_s, particle_fields, set_lift_velocity
 
 WALL_LAYERS = 3
 #: the spread is at rest when its mean diameter grew by less than REST_RATE_M_S over
@@ -30,8 +30,6 @@ WALL_LAYERS = 3
 REST_RATE_M_S = 1e-3
 REST_WINDOW_S = 0.5
 T500_DIAMETER_M = 0.5
-#: the field that tells the cone's wall particles (1) from the plate's (0)
-MOVING = "moving_wall"
 
 
 def _grid(lo, hi, dx):
@@ -117,24 +115,17 @@ def estimate(cfg) -> Estimate:
 
 
 def lift_speed(cfg) -> float:
-    g = cfg.geometry
-    return g.lift_height_m / g.lift_time_s if g.lift_time_s > 0 else 0.0
+    return lift_speed_m_s(cfg.geometry.lift_height_m, cfg.geometry.lift_time_s)
 
 
 def wall_velocity(ps, t: float, cfg) -> None:
-    """The cone rises at lift_height / lift_time during the lift and then stops (the
-    velocity holds over the coming step, which starts at t)."""
-    moving = ps[MOVING] == 1
-    if not moving.any():
-        return
-    lifting = t < cfg.geometry.lift_time_s * (1 - 1e-12)
-    ps["v"][moving] = (0.0, 0.0, lift_speed(cfg) if lifting else 0.0)
+    """The cone rises during the lift, then stops (:func:`.common.set_lift_velocity`)."""
+    set_lift_velocity(ps, t, cfg.geometry.lift_height_m, cfg.geometry.lift_time_s)
 
 
 def max_step(t: float, cfg) -> float:
     """The time step may not carry the cone past the end of its lift."""
-    left = cfg.geometry.lift_time_s - t
-    return left if left > 1e-12 else np.inf
+    return lift_max_step(t, cfg.geometry.lift_time_s)
 
 
 def spread(ps, dist, cfg) -> tuple[float, float, float]:
@@ -264,7 +255,7 @@ def rest_state(ps, dist, cfg, radius: float) -> dict:
     (:func:`parsph.section.section_factors`). Rings of equal width out to the spread
     radius ``radius`` (m), about the plate's centre; a particle beyond it counts in the
     outer ring."""
-    from ..fibres import fibre_pairs
+    from ..fibres import fibre_pairs, simulated_volume_fraction
     from ..homogeneity import uniformity, zone_of
     from ..kinds import AGGREGATE
     from ..orientation import ring_stats
@@ -294,9 +285,9 @@ def rest_state(ps, dist, cfg, radius: float) -> dict:
     out["fibre_rings"] = uniformity(np.bincount(zone_of(rm, edges), minlength=RINGS), share)
     out["fibre_orientation_rings"] = [s.to_dict() for s in ring_stats(p, mid, (0, 0, 0), edges)]
     f = cfg.fibres
-    # the volume fraction the simulated fibres make up (the seed's count rule gives far
-    # fewer fibres than the mix's Vf would hold): what the section count estimator needs
-    vf = len(p) * 0.25 * np.pi * f.diameter_m ** 2 * f.length_m / dist.sum(float(ps["vol"][mix].sum()))
+    # what the section count estimator needs (the seed's count rule gives far fewer
+    # fibres than the mix's Vf would hold)
+    vf = simulated_volume_fraction(cfg, len(p), dist.sum(float(ps["vol"][mix].sum())))
     out["fibre_volume_fraction_simulated"] = vf
     sections = {}
     for name, section, window in _sections(radius):

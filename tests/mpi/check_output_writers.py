@@ -19,6 +19,7 @@ from mpi4py import MPI
 from decomposition import Box, Distributor, ParticleSet
 from parsph.checkpoint import Checkpointer, RunState, load, run_stream
 from parsph.config import load_config
+from parsph.kinds import WALL
 from parsph.snapshots import read_snapshot, write_state
 
 comm = MPI.COMM_WORLD
@@ -36,6 +37,7 @@ fields = {
     "id": ids, "group": group, "x": x, "v": rng.normal(size=(n, 3)), "p": rng.normal(size=n),
     "eta": rng.random(n), "gdot": rng.random(n), "kind": rng.integers(0, 4, n).astype(np.int8),
     "free_surface": rng.integers(0, 2, n).astype(np.int8), "m": rng.random(n),
+    "vol": rng.uniform(0.5e-6, 1.5e-6, n),
     "new_field": rng.random((n, 2)).astype(np.float32), "flag": rng.random(n) < 0.5,
 }
 # an uneven deal, pairs together, the last rank empty when there are several
@@ -68,6 +70,10 @@ if comm.rank == 0:
         assert f["fibres"].attrs["length_m"] == cfg.fibres.length_m
         assert f["fibres"].attrs["diameter_m"] == cfg.fibres.diameter_m
         assert f["fibres"].attrs["volume_fraction"] == 0.01
+        # the simulated fibres' share: n_f pi d^2 L / 4 over the volume of the non-walls
+        mix_volume = fields["vol"][fields["kind"] != WALL].sum()
+        share = n_pairs * np.pi * 0.00055 ** 2 * 0.03 / 4 / mix_volume
+        assert abs(f["fibres"].attrs["volume_fraction_simulated"] / share - 1) < 1e-12
     ends, direction = s["fibres/ends"], s["fibres/direction"]
     assert ends.shape == (n_pairs, 2) and ends.dtype == np.int64
     assert np.all(ends[:, 0] < ends[:, 1]) and np.all(np.diff(ends[:, 0]) > 0)
