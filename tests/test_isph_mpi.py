@@ -90,18 +90,25 @@ def test_dam_break_front_against_martin_moyce(tmp_path):
     assert T[-1] > 3.0 and np.all(np.diff(Z) >= -1e-9)  # the front only advances
 
 
-@pytest.mark.parametrize("tau0_pa,l2_max", [
-    (0.0, 0.03),    # Newtonian
-    (15.0, 0.03),   # tau0 / (rho G H) = 0.3
-    # tau0 / (rho G H) = 0.6: 6.7% at this spacing (2 mm, 25 rows across the half
-    # channel) and 4.0% at 1.25 mm; the issue's 3% needs a finer spacing than CI runs,
-    # so this guards the present accuracy
-    (30.0, 0.08),
+#: the 0.6 case at 0.8 mm: its error falls with the spacing as about 3.1% per mm (6.7% at
+#: 2 mm, 4.0% at 1.25 mm, 3.07% at 1 mm, 2.31% at 0.8 mm: first order, from the kink of
+#: the profile at the yield surface, which the kernel smooths over its support). The
+#: flow is one-dimensional, so the periodic extents only need to exceed the kernel
+#: support: six spacings along x and z keep it at 4,716 particles
+BINGHAM_FINE = ["spacing_m=0.0008", "geometry.length_m=0.0048", "geometry.depth_m=0.0048"]
+
+
+@pytest.mark.parametrize("tau0_pa,sets", [
+    (0.0, []),              # Newtonian, 2 mm
+    (15.0, []),             # tau0 / (rho G H) = 0.3, 2 mm
+    (30.0, BINGHAM_FINE),   # tau0 / (rho G H) = 0.6
 ])
-def test_bingham_poiseuille_profile(tmp_path, tau0_pa, l2_max):
+def test_bingham_poiseuille_profile(tmp_path, tau0_pa, sets):
     """Steady plane Poiseuille flow of a Bingham fluid (REFERENCES.md): G = 1 m/s^2,
-    H = 50 mm, eta = 10 Pa s, rho = 1000 kg/m3, after 0.6 s (6 viscous times)."""
-    s, _ = _run(tmp_path, "pois", 2, "poiseuille-bingham", f"fluid.yield_stress_pa={tau0_pa}")
-    assert s["velocity_l2_error"] < l2_max, s["velocity_l2_error"]
+    H = 50 mm, eta = 10 Pa s, rho = 1000 kg/m3, after 0.6 s: the profile within 3% (L2,
+    of the analytic peak) and the plug half-width within one spacing (the issue's
+    targets)."""
+    s, _ = _run(tmp_path, "pois", 2, "poiseuille-bingham", f"fluid.yield_stress_pa={tau0_pa}", *sets)
+    assert s["velocity_l2_error"] < 0.03, s["velocity_l2_error"]
     assert abs(s["plug_half_width_m"] - s["plug_half_width_reference_m"]) <= s["spacing_m"] + 1e-12
     assert abs(s["volume_drift"]) < 0.005
