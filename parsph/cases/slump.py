@@ -150,6 +150,31 @@ def spread(ps, dist, cfg) -> tuple[float, float, float]:
     return 0.5 * (ext[0] + ext[1]), 2.0 * np.sqrt(area / np.pi), 2.0 * rmax
 
 
+def profile_volume(ps, dist, cfg) -> float:
+    """The volume under the top of the mix, m^3: over each dx x dx cell of the plate
+    that holds mix, the height of its highest particle plus half a spacing. On the
+    filled lattice it is the particles' volume; a layer whose particles have crowded
+    together (a thin spread compresses, README) holds less. It needs no full kernel
+    support, unlike ``volume_drift``, and so gauges a spread two particles thick."""
+    dx = cfg.spacing_m
+    x = ps["x"][ps["kind"] != WALL]
+
+    def tops(ij, z):
+        """The cells and the highest z in each."""
+        cells, at = np.unique(ij, axis=0, return_inverse=True)
+        top = np.full(len(cells), -np.inf)
+        np.maximum.at(top, at.ravel(), z)
+        return cells, top
+
+    # this rank's cells first: the rows gathered are cells, not particles
+    cells, top = tops(np.floor(x[:, :2] / dx).astype(np.int64).reshape(-1, 2), x[:, 2])
+    rows = dist.concatenate(np.column_stack([cells.astype(np.float64), top]))
+    if len(rows) == 0:
+        return 0.0
+    _, top = tops(rows[:, :2].astype(np.int64), rows[:, 2])
+    return float(np.maximum(top + 0.5 * dx, 0.0).sum() * dx * dx)
+
+
 def history(ps, dist, cfg):
     return spread(ps, dist, cfg)
 
@@ -203,6 +228,9 @@ def metrics(ps, dist, cfg, history) -> dict:
     mix = ps["kind"] != WALL
     zmax = dist.max(ps["x"][mix, 2], empty=0.0) + 0.5 * cfg.spacing_m
     out["final_height_m"] = zmax
+    lattice_volume = dist.sum(float(ps["vol"][mix].sum()))
+    out["spread_profile_volume_m3"] = profile_volume(ps, dist, cfg)
+    out["spread_profile_volume_share"] = out["spread_profile_volume_m3"] / lattice_volume
     out["height_over_radius"] = zmax / (0.5 * mean_d)
     out["lift_time_s"] = cfg.geometry.lift_time_s
     if cfg.fluid.yield_stress_pa > 0:
@@ -210,7 +238,7 @@ def metrics(ps, dist, cfg, history) -> dict:
         # within a few percent of the exact 5.50 L), against the final spread's radius
         from ..mixes import spread_radius
 
-        volume = dist.sum(float(ps["vol"][mix].sum()))
+        volume = lattice_volume
         radius = spread_radius(cfg.fluid.yield_stress_pa, cfg.fluid.density_kg_m3, volume,
                                float(np.linalg.norm(cfg.gravity_m_s2)))
         out["mix_volume_m3"] = volume

@@ -1,0 +1,44 @@
+"""The slump's metrics on one rank, on its own particles (no steps)."""
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from decomposition import Distributor, ParticleSet
+from parsph.cases import slump
+from parsph.config import load_config
+from parsph.kinds import WALL
+
+
+def _cone(dx):
+    cfg = load_config("slump-bingham", [], spacing=dx)
+    box, fields = slump.setup(cfg)
+    return cfg, Distributor(box, comm=MPI.COMM_SELF), ParticleSet(fields)
+
+
+@pytest.mark.parametrize("dx", [0.02, 0.012])
+def test_profile_volume_of_the_filled_cone_is_its_particles_volume(dx):
+    """On the lattice of the filled cone every plate cell under the mix holds a full
+    column from z = 0 up to its top particle + dx/2: the profile volume is the
+    particles' volume exactly; crowded to 80% of its height, 80% of it."""
+    cfg, dist, ps = _cone(dx)
+    mix = ps["kind"] != WALL
+    volume = ps["vol"][mix].sum()
+    assert slump.profile_volume(ps, dist, cfg) == pytest.approx(volume, rel=1e-12)
+    # crowded together: every column's particles 0.8 dx apart, the lowest at 0.3 dx (so
+    # that its top, half a spacing above the highest, is at 80% of the lattice's)
+    x = ps["x"].copy()
+    x[mix, 2] = 0.8 * x[mix, 2] - 0.1 * dx
+    ps["x"] = x
+    assert slump.profile_volume(ps, dist, cfg) == pytest.approx(0.8 * volume, rel=1e-12)
+
+
+def test_profile_volume_counts_a_cell_once_whatever_it_holds():
+    """Two particles in one plate cell, at z = 1 and 3 spacings, and one alone at 2:
+    (3.5 + 2.5) dx^3."""
+    cfg, dist, ps = _cone(0.02)
+    dx = cfg.spacing_m
+    wall = ps.take(np.flatnonzero(ps["kind"] == WALL))
+    mix = ps.take(np.flatnonzero(ps["kind"] != WALL)[:3])
+    mix["x"] = np.array([[0.5, 0.5, 1.0], [0.5, 0.5, 3.0], [1.5, 0.5, 2.0]]) * dx
+    both = ParticleSet.concatenate([wall, mix])
+    assert slump.profile_volume(both, dist, cfg) == pytest.approx(6.0 * dx ** 3, rel=1e-12)
