@@ -363,8 +363,14 @@ SCHEMA: tuple[Param, ...] = (
           "C of the body-force limit dt <= C sqrt(h / |g|)", min=0.0, max=1.0, min_inclusive=False),
     Param("solver.preconditioner", str, "two-level", "",
           "preconditioner of both CG solves: two-level (Jacobi plus a coarse correction on "
-          "cells of 4.5 dx; iteration counts independent of the rank count) or jacobi",
+          "cells of 3 dx; iteration counts independent of the rank count) or jacobi",
           choices=("two-level", "jacobi")),
+    Param("solver.incremental_projection", bool, True, "",
+          "the viscous predictor carries the last step's pressure gradient and the projection "
+          "adds the change of the pressure (false: the predictor sees the body force alone)"),
+    Param("solver.free_surface_hysteresis", float, 0.15, "",
+          "band of div r about the free-surface threshold within which a particle keeps its "
+          "side (0: none)", min=0.0, max=0.5),
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
     Param("fibres.length_m", float, 0.03, "m", "fibre length L0", min=0.0, min_inclusive=False),
     Param("fibres.diameter_m", float, 0.00055, "m", "fibre diameter d_f", min=0.0, min_inclusive=False),

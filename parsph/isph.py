@@ -6,20 +6,23 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
    surface from div r (Lee et al. 2008);
 2. rheology: shear rate from the corrected velocity gradient, apparent Bingham
    viscosity (:mod:`parsph.rheology`);
-3. viscous predictor, implicit:
-   :math:`\rho (u^* - u^n)/\Delta t = \nabla\cdot(\eta\nabla u^*) + \rho g`,
+3. viscous predictor, implicit, incremental (van Kan 1986):
+   :math:`\rho (u^* - u^n)/\Delta t = \nabla\cdot(\eta\nabla u^*) + \rho g - \nabla p^n`,
    written as the SPD system
-   :math:`m_i u^*_i + \Delta t \sum_j c_{ij} (u^*_i - u^*_j) = m_i (u^n_i + \Delta t g)`
+   :math:`m_i u^*_i + \Delta t \sum_j c_{ij} (u^*_i - u^*_j) = m_i (u^n_i + \Delta t (g - \nabla p^n_i/\rho_i))`
    with the Morris weights :math:`c_{ij}` (:func:`parsph.operators.laplacian_weights`);
    wall velocities are known values (no-slip) or uncoupled (slip). One distributed CG
    solves the three components together;
-4. pressure Poisson equation :math:`\nabla\cdot(\nabla p/\rho) = \nabla\cdot u^*/\Delta t`,
-   SPD with p = 0 at the free surface, half a spacing beyond the free-surface
-   particles (:func:`parsph.operators.surface_weights`); wall particles carry unknown
+4. pressure Poisson equation :math:`\nabla\cdot(\nabla p/\rho) = \nabla\cdot \tilde u/\Delta t`
+   for the whole new pressure, :math:`\tilde u = u^* + \Delta t \nabla p^n/\rho` (the
+   corrector then adds only the change of the pressure), SPD with p = 0 at the free
+   surface, half a spacing beyond the free-surface particles
+   (:func:`parsph.operators.surface_weights`; a particle's free-surface flag has a
+   hysteresis, ``solver.free_surface_hysteresis``); wall particles carry unknown
    pressures, which gives the wall its pressure. A density-invariant term
    :math:`\alpha (1 - \rho_i/\rho_0)/\Delta t^2` on the right (Asai et al. 2012) removes
    the compression that the approximate projection leaves. Distributed CG, warm-started;
-5. corrector :math:`u^{n+1} = u^* - \Delta t \nabla p / \rho` with the corrected
+5. corrector :math:`u^{n+1} = \tilde u - \Delta t \nabla p / \rho` with the corrected
    gradient (Bonet & Lok 1999);
 6. advection :math:`x^{n+1} = x^n + \Delta t u^{n+1}`, then particle shifting against
    volume drift and clumping (Lind et al. 2012), only along the surface near the free
@@ -97,6 +100,8 @@ class Physics:
     fibre_length: float = 0.0  # fibre length L0, m
     body_force_dt: float = 0.05  # C of dt <= C sqrt(h/|g|)
     preconditioner: str = "two-level"  # of both CG solves (parsph.preconditioner)
+    incremental_projection: bool = True  # the predictor carries the last pressure gradient
+    free_surface_hysteresis: float = 0.0  # band of div r within which a particle keeps its side
 
 
 @dataclass
@@ -262,8 +267,14 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # (the wall fills their support); a lopsided support (|grad C| h large) finds them
     # (only where the support is short of neighbours: a particle pressed against a wall
     # has a lopsided support too, but a full one)
-    free = ((divr < ph.free_surface_threshold)
-            | ((gc_h > FREE_SURFACE_GRADIENT) & (divr < FULL_SUPPORT))) & ~wall
+    # with a hysteresis: a particle that was on the free surface stays there until its
+    # div r clears the threshold by the band, and one inside until it falls below by the
+    # band (the |grad C| h test by band x FREE_SURFACE_GRADIENT). Without it about 1.4%
+    # of a spread's particles switch every step (at 12 mm), each with a pressure jump of
+    # about 50 Pa, which keeps the spread's particles jittering by millimetres a second
+    band = np.where(ps["free_surface"] != 0, 1.0, -1.0) * ph.free_surface_hysteresis
+    free = ((divr < ph.free_surface_threshold + band)
+            | ((gc_h > FREE_SURFACE_GRADIENT * (1.0 - band)) & (divr < FULL_SUPPORT + band))) & ~wall
     corr = op.correction_matrices(off, idx, xa, vol_a, h)
     tm.lap("surface")
 
@@ -277,6 +288,20 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # slip walls do not shear the fluid: beta = -1 makes them move with it
     slip_a = ph.slip_walls | (np.concatenate([ps["wall_slip"], gh["wall_slip"]]) != 0)
     beta_a = np.where(slip_a, -1.0, NO_SLIP_BETA_MAX)
+    # incremental projection (van Kan 1986): the predictor feels the last step's pressure
+    # gradient besides the body force. At rest the two balance and the viscous solve sees
+    # no load; without it every step loads the predictor with a step of free fall
+    # (69 mm/s at dt = 7 ms), which a plug's regularised viscosity carries as a
+    # compression, so that the pressure carries only about a quarter of a resting
+    # spread's weight and the remainder keeps it shearing at 0.15 to 0.35/s, far above
+    # 1/m: a Bingham spread then creeps instead of coming to rest
+    accel = np.broadcast_to(np.asarray(ph.gravity, dtype=np.float64), (n, 3)).copy()
+    gp_old = None
+    if ph.incremental_projection:
+        p_old = np.concatenate([ps["p"], dist.refresh(ps["p"])])
+        gp_old = op.gradient(off, idx, xa, p_old, vol_a, corr, h)
+        gp_old[wall] = 0.0
+        accel -= gp_old / ps["rho"][:, None]
     u_a, v_star, vis_iters = v_a, ps["v"], 0
     for sweep in range(ph.picard_iterations):
         grad = op.velocity_gradient(off, idx, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
@@ -286,7 +311,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         eta_a = np.concatenate([eta, dist.refresh(eta)])
         previous = v_star
         v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a,
-                                         normal_a, depth_a, beta_a, previous, tm)
+                                         normal_a, depth_a, beta_a, accel, previous, tm)
         vis_iters += vis.iterations
         if sweep + 1 < ph.picard_iterations:
             change = dist.max(np.abs(v_star - previous), empty=0.0)
@@ -295,6 +320,11 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
                 break
             u_a = np.concatenate([v_star, dist.refresh(v_star)])
     ps["gdot"], ps["eta"] = gdot, eta
+    if gp_old is not None:
+        # the prediction without the last pressure gradient: the projection below then
+        # solves for the whole new pressure with its boundary conditions as they stand,
+        # u^{n+1} = u* - dt grad(p^{n+1} - p^n) / rho
+        v_star = v_star + dt * gp_old / ps["rho"][:, None]
 
     # 4. pressure Poisson equation
     vs_a = np.concatenate([v_star, dist.refresh(v_star)])
@@ -367,7 +397,9 @@ def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h)
 
 
 def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a, normal_a, depth_a,
-                       beta_a, x0, tm):
+                       beta_a, accel, x0, tm):
+    """The implicit viscous step (module docstring, phase 3) under the acceleration
+    ``accel`` (n x 3, m/s^2) of the unknown rows."""
     n = len(ps)
     c = ph.laplacian_factor * op.laplacian_weights(off, idx, xa, vol_a, eta_a, ph.h, True)
     unknown_a = kind_a != WALL
@@ -376,9 +408,8 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
     unknown = unknown_a[:n]
     mass = ps["m"]
     diag = op.assemble_diagonal(off, c, dt, mass, unknown)
-    g = np.asarray(ph.gravity, dtype=np.float64)
     rhs = mass[:, None] * ps["v"]
-    rhs[unknown] += dt * mass[unknown, None] * g
+    rhs[unknown] += dt * mass[unknown, None] * accel[unknown]
     rhs += op.known_coupling(off, idx, c, dt, unknown_a, v_a)
     out = np.empty((n, 3))
     system = csr.compact(off, idx, c, dt, unknown_a)

@@ -50,6 +50,8 @@ def physics_from_config(cfg) -> Physics:
         fibre_length=cfg.fibres.length_m,
         body_force_dt=s.body_force_dt,
         preconditioner=s.preconditioner,
+        incremental_projection=s.incremental_projection,
+        free_surface_hysteresis=s.free_surface_hysteresis,
     )
 
 
