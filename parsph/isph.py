@@ -101,7 +101,7 @@ class Physics:
     body_force_dt: float = 0.05  # C of dt <= C sqrt(h/|g|)
     preconditioner: str = "two-level"  # of both CG solves (parsph.preconditioner)
     incremental_projection: bool = True  # the predictor carries the last pressure gradient
-    free_surface_hysteresis: float = 0.0  # band of div r within which a particle keeps its side
+    free_surface_hysteresis: float = 0.15  # band of div r within which a particle keeps its side
 
 
 @dataclass

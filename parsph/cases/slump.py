@@ -167,7 +167,7 @@ def profile_volume(ps, dist, cfg) -> float:
         return cells, top
 
     # this rank's cells first: the rows gathered are cells, not particles
-    cells, top = tops(np.floor(x[:, :2] / dx).astype(np.int64).reshape(-1, 2), x[:, 2])
+    cells, top = tops(np.floor(x[:, :2] / dx).astype(np.int64), x[:, 2])
     rows = dist.concatenate(np.column_stack([cells.astype(np.float64), top]))
     if len(rows) == 0:
         return 0.0
