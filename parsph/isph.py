@@ -163,7 +163,12 @@ def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float)
     ranks. C is ``solver.body_force_dt``: Monaghan's 0.25 for weakly compressible SPH lets
     a resting column compress by 5% in 1 s here (hydrostatic, h = 1.3 cm); the default
     0.05 with density_relaxation 0.01 keeps the volume drift near 3e-5 over 0.6 s
-    (measured with `parsph run hydrostatic --set end_time_s=0.6`)."""
+    (measured with `parsph run hydrostatic --set end_time_s=0.6`). When the time
+    remaining (to the end of the run, or of a cone's lift) is between one and two such
+    steps it is split in two equal steps: a sliver of a step would make the
+    density-invariant term, which corrects a fraction of the density error per step
+    (its velocity goes as 1/dt), kick the whole mix (10 mm/s upward over a resting spread
+    at the end of a run, measured)."""
     speed = np.sqrt((ps["v"] ** 2).sum(axis=1)) if len(ps) else np.zeros(0)
     vmax = dist.max(speed, empty=0.0)
     dt = ph.dt_max
@@ -172,6 +177,8 @@ def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float)
     g = float(np.linalg.norm(ph.gravity))
     if g > 0:
         dt = min(dt, ph.body_force_dt * np.sqrt(ph.h / g))
+    if dt < remaining < 2.0 * dt:
+        return 0.5 * remaining
     return min(dt, remaining)
 
 

@@ -166,3 +166,26 @@ def test_phase_timer_laps_and_steps():
     assert t.totals()["pressure_solve"] == 3.0 and t.totals()["neighbours"] >= 0.0
     assert [s["seconds"]["pressure_solve"] for s in t.steps] == [2.0, 1.0]
     assert t.steps[0]["counts"] == {"pressure_iterations": 7} and t.steps[1]["counts"] == {}
+
+
+
+@pytest.mark.parametrize("remaining,expected", [
+    (10.0, 0.01),       # far from the end: the body-force limit
+    (0.015, 0.0075),    # between one and two steps: two equal halves, no sliver
+    (0.02, 0.01),       # exactly two steps
+    (0.004, 0.004),     # less than a step: the rest
+])
+def test_time_step_splits_the_last_two_steps_evenly(remaining, expected):
+    """dt = C sqrt(h/g) at rest (C = 0.1, h = 0.0981 m, g = 9.81 m/s^2: 0.01 s); a
+    remainder between dt and 2 dt is taken as two steps of half of it."""
+    import dataclasses
+
+    from decomposition import ParticleSet
+    from parsph.config import load_config
+    from parsph.isph import time_step
+    from parsph.simulation import physics_from_config
+    ph = dataclasses.replace(physics_from_config(load_config("hydrostatic", [])), dt_max=1.0,
+                             h=0.0981, body_force_dt=0.1, gravity=(0.0, 0.0, -9.81))
+    ps = ParticleSet({"id": np.arange(3), "x": np.zeros((3, 3)), "v": np.zeros((3, 3))})
+    dist = Distributor(Box(np.zeros(3), np.ones(3)), comm=MPI.COMM_SELF)
+    assert time_step(ps, dist, ph, remaining) == pytest.approx(expected, rel=1e-12)
