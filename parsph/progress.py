@@ -45,10 +45,11 @@ class Progress:
         self.say(text)
 
     def step(self, t: float, steps: int, dt: float, p_iters: int, v_iters: int, speed: float,
-             force: bool = False) -> None:
+             force: bool = False, case_text=None) -> None:
         """A progress line every PRINT_EVERY_S wall seconds (and when ``force``): time,
-        step, dt, CG iterations, largest speed, wall time, and the time left at the rate
-        of this run segment."""
+        step, dt, CG iterations, largest speed, the case's own figures (``case_text()``,
+        called only when a line is written), wall time, and the time left at the rate of
+        this run segment."""
         if not self.root:
             return
         now = time.perf_counter()
@@ -59,6 +60,8 @@ class Progress:
         done = t / self.end_time
         rate = (t - self.t_sim0) / wall if wall > 0 else 0.0
         left = (self.end_time - t) / rate if rate > 0 else float("nan")
+        text = case_text() if case_text is not None else ""
         self.say(f"[parsph] t = {t:.4f} s ({100 * done:.1f}%), step {steps}, dt = {dt:.2e} s, "
                  f"CG p/v = {p_iters}/{v_iters}, |u|max = {speed:.3g} m/s, "
-                 f"wall {wall:.1f} s, ~{left:.0f} s left")
+                 + (f"{text}, " if text else "")
+                 + f"wall {wall:.1f} s, ~{left:.0f} s left")

@@ -265,7 +265,9 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
             x["rebalances"] += int(moved)
             timer.lap("migration")
         progress.step(state.t, state.steps, dt, rep.pressure_iterations, rep.viscous_iterations,
-                      rep.max_speed, force=state.steps == 1)
+                      rep.max_speed, force=state.steps == 1,
+                      case_text=(lambda: case.progress_text(state.history, cfg))
+                      if hasattr(case, "progress_text") else None)
         if series.due(state.t):
             snapshot()
         if checkpoints.due(state.t):

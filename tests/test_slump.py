@@ -42,3 +42,19 @@ def test_profile_volume_counts_a_cell_once_whatever_it_holds():
     mix["x"] = np.array([[0.5, 0.5, 1.0], [0.5, 0.5, 3.0], [1.5, 0.5, 2.0]]) * dx
     both = ParticleSet.concatenate([wall, mix])
     assert slump.profile_volume(both, dist, cfg) == pytest.approx(6.0 * dx ** 3, rel=1e-12)
+
+
+def test_progress_text_gives_the_spread_and_its_growth_over_the_rest_window():
+    """A spread growing by 4 mm/s: 'spread 604 mm (+4.0 mm/s)' over the last 0.5 s (the
+    rest test's window), whatever came before it; the L-box's line gives the front, H1
+    and H2 in mm."""
+    from parsph.cases import lbox
+    cfg = load_config("slump-mix1", [], spacing=0.02)
+    t = np.arange(0.0, 3.01, 0.01)
+    d = np.where(t < 2.0, 0.2 + 0.2 * t, 0.6 + 0.004 * (t - 2.0))
+    history = [(ti, (di, di, di)) for ti, di in zip(t, d)]
+    assert slump.progress_text(history, cfg) == "spread 604 mm (+4.0 mm/s)"
+    assert slump.progress_text(history[:1], cfg) == "spread 200 mm"
+    assert slump.progress_text([], cfg) == ""
+    cfg = load_config("lbox-mix1", [], spacing=0.02)
+    assert lbox.progress_text([(1.0, (0.4123, 0.0734, 0.0593))], cfg) == "front 412 mm, H1 73 mm, H2 59 mm"

@@ -25,7 +25,7 @@ import numpy as np
 from ..kinds import WALL
 from . import slump
 from .common import Estimate
-from .slump import at_rest, done, history, lift_speed, max_step, wall_velocity  # noqa: F401
+from .slump import at_rest, done, history, lift_speed, max_step, progress_text, wall_velocity  # noqa: F401
 
 
 def bar_centres(g) -> np.ndarray:

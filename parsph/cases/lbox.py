@@ -270,6 +270,14 @@ def done(history, cfg) -> bool:
     return at_rest(history, cfg) is not None
 
 
+def progress_text(history, cfg) -> str:
+    """For the progress line: the front, H1 and H2."""
+    if not history:
+        return ""
+    front, h1, h2 = history[-1][1]
+    return f"front {1e3 * front:.0f} mm, H1 {1e3 * h1:.0f} mm, H2 {1e3 * h2:.0f} mm"
+
+
 def crossing_s(t: np.ndarray, front: np.ndarray, mark_m: float) -> float:
     """The first time the front reaches ``mark_m`` (linear between the steps either
     side), NaN if it did not."""

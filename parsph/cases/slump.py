@@ -204,6 +204,20 @@ def done(history, cfg) -> bool:
     return at_rest(history, cfg) is not None
 
 
+def progress_text(history, cfg) -> str:
+    """For the progress line: the spread (mean of the two diameters) and its growth over
+    the last REST_WINDOW_S, the rate the rest test compares with 1 mm/s."""
+    if not history:
+        return ""
+    t_end, d_end = history[-1][0], history[-1][1][0]
+    k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
+    t0, d0 = history[k][0], history[k][1][0]
+    text = f"spread {1e3 * d_end:.0f} mm"
+    if t_end > t0:
+        text += f" ({1e3 * (d_end - d0) / (t_end - t0):+.1f} mm/s)"
+    return text
+
+
 def metrics(ps, dist, cfg, history) -> dict:
     mean_d, area_d, max_d = spread(ps, dist, cfg)
     out = {"final_spread_m": mean_d, "final_spread_area_diameter_m": area_d,
