@@ -25,18 +25,21 @@ import numpy as np
 from decomposition import Box
 from decomposition.groups import group_members
 
-from .kernels import w_wendland
+from .kernels import w_wendland_array
 from .kinds import FIBRE_END, FLUID, WALL
 from .neighbours import build_neighbours
 
 #: an end is clear of the walls when no wall particle is nearer than this many spacings
-WALL_CLEARANCE = 1.5
+WALL_CLEARANCE = 1.0
 #: an end is inside the fluid when the fluid's kernel sum there, sum_j W(r_j, h = dx) dx^3
 #: (1 in the bulk, 1/2 on a flat surface), is at least this: about 0.6 dx below a free
 #: surface (a smooth measure; a count of neighbours jumps with the lattice offset)
 INSIDE_FILL = 0.9
-#: draws per fibre before the placement gives up (a region too small for the fibres)
+#: draws (of a midpoint and a direction) per fibre before the placement gives up (a
+#: region too small for the fibres)
 MAX_DRAWS_PER_FIBRE = 200
+#: draws of a midpoint and a direction at one fluid particle before it is given up
+DRAWS_PER_SITE = 64
 
 
 class FibrePlacementError(ValueError):
@@ -97,27 +100,65 @@ def _periodic_images(x: np.ndarray, box: Box | None, reach: float) -> tuple[np.n
     return x, index
 
 
-def _end_sites(ends: np.ndarray, x: np.ndarray, fluid: np.ndarray, wall: np.ndarray,
-               dx: float, box: Box | None) -> tuple[np.ndarray, list]:
-    """For each candidate end (one neighbour search for all): whether it may hold a
-    fibre end (inside the fluid by ``INSIDE_FILL`` and no wall particle within
-    ``WALL_CLEARANCE`` dx), and its fluid particles within one spacing, nearest first
-    (across the periodic faces of ``box``)."""
+def _end_search(ends: np.ndarray, x: np.ndarray, fluid: np.ndarray, wall: np.ndarray,
+                dx: float, box: Box | None):
+    """The particles of ``x`` (and their periodic images across the faces of ``box``)
+    within 2 dx of each candidate end, one neighbour search for all: for every pair its
+    end (row), particle (index into ``x``) and distance, and for each end whether it may
+    hold a fibre end: inside the fluid (its kernel sum at least ``INSIDE_FILL``) and no
+    wall particle within ``WALL_CLEARANCE`` dx."""
     xi, image_of = _periodic_images(x, box, 2.0 * dx)
-    fluid, wall = fluid[image_of], wall[image_of]
     pts = np.ascontiguousarray(np.concatenate([ends, xi]))
     off, idx, r = build_neighbours(pts, 2.0 * dx, len(ends))
-    ok = np.zeros(len(ends), bool)
-    near = []
-    for i in range(len(ends)):
-        j, d = idx[off[i]:off[i + 1]] - len(ends), r[off[i]:off[i + 1]]
-        keep = j >= 0
-        j, d = j[keep], d[keep]
-        fill = sum(w_wendland(dj, dx) for dj in d[fluid[j]]) * dx ** 3
-        ok[i] = fill >= INSIDE_FILL and not np.any(wall[j] & (d < WALL_CLEARANCE * dx))
-        close = fluid[j] & (d < dx)
-        near.append(image_of[j[close][np.argsort(d[close], kind="stable")]])
-    return ok, near
+    row = np.repeat(np.arange(len(ends)), np.diff(off))
+    keep = idx >= len(ends)
+    row, j, d = row[keep], image_of[idx[keep] - len(ends)], r[keep]
+    fill = np.bincount(row, weights=np.where(fluid[j], w_wendland_array(d, dx), 0.0),
+                       minlength=len(ends)) * dx ** 3
+    blocked = np.bincount(row, weights=wall[j] & (d < WALL_CLEARANCE * dx), minlength=len(ends)) > 0
+    return row, j, d, (fill >= INSIDE_FILL) & ~blocked
+
+
+def _end_sites(ends: np.ndarray, x: np.ndarray, fluid: np.ndarray, wall: np.ndarray,
+               dx: float, box: Box | None) -> tuple[np.ndarray, list]:
+    """For each candidate end: whether it may hold a fibre end (:func:`_end_search`),
+    and its fluid particles within one spacing, nearest first."""
+    row, j, d, ok = _end_search(ends, x, fluid, wall, dx, box)
+    close = fluid[j] & (d < dx)
+    row, j, d = row[close], j[close], d[close]
+    order = np.lexsort((d, row))
+    row, j = row[order], j[order]
+    bounds = np.searchsorted(row, np.arange(len(ends) + 1))
+    return ok, [j[bounds[i]:bounds[i + 1]] for i in range(len(ends))]
+
+
+def _fitting_fibres(base: np.ndarray, rng: np.random.Generator, x: np.ndarray, fluid: np.ndarray,
+                    wall: np.ndarray, dx: float, length: float, box: Box | None):
+    """For each fluid particle position of ``base``, a fibre that fits there: a midpoint
+    uniform in the particle's cell (dx wide, about it) and a direction uniform on the
+    sphere, such that both ends at mid -+ L0/2 p may hold a fibre end
+    (:func:`_end_search`). Both are drawn again for every particle still without a
+    fibre, up to ``DRAWS_PER_SITE`` rounds; one where none fitted gets NaN.
+    Redrawing at the same particle rather than at another keeps the fibres'
+    concentration uniform up to a wall or the free surface, where they lie along it (the
+    wall effect); redrawing elsewhere left a cone's outer third without fibres.
+    Returns (midpoints, directions, the number of draws made)."""
+    mid = np.full((len(base), 3), np.nan)
+    p = np.full((len(base), 3), np.nan)
+    todo = np.arange(len(base))
+    draws = 0
+    for _ in range(DRAWS_PER_SITE):
+        if len(todo) == 0:
+            break
+        m = base[todo] + (rng.random((len(todo), 3)) - 0.5) * dx
+        q = random_directions(rng, len(todo))
+        draws += len(todo)
+        ends = np.concatenate([m - 0.5 * length * q, m + 0.5 * length * q])
+        ok = _end_search(ends, x, fluid, wall, dx, box)[3]
+        fit = ok[:len(todo)] & ok[len(todo):]
+        mid[todo[fit]], p[todo[fit]] = m[fit], q[fit]
+        todo = todo[~fit]
+    return mid, p, draws
 
 
 def _check_wrap(length: float, box: Box | None, directions: np.ndarray | None) -> None:
@@ -147,9 +188,10 @@ def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: B
     """Turn pairs of fluid particles of a case's global ``fields`` into fibres.
 
     Each fibre gets a midpoint (uniform over the fluid: a random fluid particle's cell,
-    jittered uniformly within it) and a direction (uniform on the sphere), unless the
-    caller gives them; its ends at midpoint -+ L0/2 p must each lie inside the fluid
-    (the fluid's kernel sum there at least ``INSIDE_FILL``) and have no wall particle within
+    jittered uniformly within it) and a direction (uniform on the sphere), both drawn
+    again at the same particle until they fit (:func:`_fitting_fibres`), unless the
+    caller gives them; its ends at midpoint -+ L0/2 p must each lie inside the fluid (the
+    fluid's kernel sum there at least ``INSIDE_FILL``) and have no wall particle within
     ``WALL_CLEARANCE`` spacings, and no end placed before may lie within half a spacing.
     The nearest free fluid particle to each end becomes the
     end particle, moved exactly onto the end. Random draws are repeated (up to
@@ -195,9 +237,13 @@ def place_fibres(fields: dict, cfg, count: int, rng: np.random.Generator, box: B
                     f"clear of the walls after {draws} random draws: the fluid region is too "
                     f"small or too thin for fibres.length_m = {L0} m")
             batch = max(2 * (count - placed), 16)
-            mid = x[rng.choice(fluid_idx, batch)] + (rng.random((batch, 3)) - 0.5) * dx
-            p = random_directions(rng, batch)
-            draws += batch
+            mid, p, n_draws = _fitting_fibres(x[rng.choice(fluid_idx, batch)], rng, x, fluid, wall,
+                                              dx, L0, box)
+            draws += n_draws
+            fits = ~np.isnan(p[:, 0])
+            if not fits.any():
+                continue
+            mid, p = mid[fits], p[fits]
         ends = np.concatenate([mid - 0.5 * L0 * p, mid + 0.5 * L0 * p])
         ok, near = _end_sites(ends, x, fluid, wall, dx, box)
         k = len(mid)

@@ -4,7 +4,7 @@ import pytest
 
 from decomposition import Box
 from parsph.config import load_config
-from parsph.fibres import (FibrePlacementError, end_mass, fibre_count, fibre_pairs, fibre_volume,
+from parsph.fibres import (WALL_CLEARANCE, FibrePlacementError, end_mass, fibre_count, fibre_pairs, fibre_volume,
                            hold_length, length_error, place_fibres)
 from parsph.geometry import box_wall_normals, lattice, wall_shell
 from parsph.kinds import FIBRE_END, FLUID, WALL
@@ -41,8 +41,8 @@ def _ends(fields):
 def test_random_fibres_are_isotropic_inside_the_fluid_and_clear_of_walls():
     """3000 fibres of 10 mm in a 0.3 m cube (dx = 1 cm): directions uniform on the
     sphere (each |p_i| has mean 1/2 and <p p> = I/3 within 4 sampling errors; no
-    clustering on lattice directions), every end inside the fluid and at least 1.5 dx
-    from every wall particle, the length exact, the mass of the mixture plus the fibres'
+    clustering on lattice directions), every end inside the fluid and at least
+    WALL_CLEARANCE dx from every wall particle, the length exact, the mass of the mixture plus the fibres'
     excess conserved."""
     dx, side, n = 0.01, 0.3, 3000
     cfg = _cfg("spacing_m=0.01", "fibres.length_m=0.01")
@@ -65,12 +65,44 @@ def test_random_fibres_are_isotropic_inside_the_fluid_and_clear_of_walls():
     wall = out["x"][out["kind"] == WALL]
     e = np.concatenate([a, b])
     dmin = np.sqrt(((e[:, None, :] - wall[None, ::7, :]) ** 2).sum(-1)).min()
-    assert dmin >= 1.5 * dx * (1 - 1e-12)
+    assert dmin >= WALL_CLEARANCE * dx * (1 - 1e-12)
     m0 = fields["m"].sum() + n * (cfg.fibres.density_kg_m3 - 2400.0) * fibre_volume(cfg)
     assert out["m"].sum() == pytest.approx(m0, rel=1e-12)
     np.testing.assert_allclose(out["m"][out["kind"] == FIBRE_END],
                                end_mass(cfg, 2400.0 * dx ** 3, 2400.0), rtol=1e-14)
     assert len(out["x"]) == len(fields["x"])  # ends replace fluid particles
+
+
+def _box(size, dx, rho=2400.0):
+    fluid = lattice((0, 0, 0), size, dx)
+    wall = wall_shell((0, 0, 0), size, dx, 2)
+    return particle_fields(fluid, wall, dx, rho, *box_wall_normals(wall, (0, 0, 0), size))
+
+
+def test_fibres_fill_a_narrow_gap_evenly_and_lie_along_its_walls():
+    """1,500 fibres of 30 mm in a gap 60 mm wide (dx = 5 mm, 0.3 m deep and high): the
+    midpoints spread across the gap as the fluid particles do (their counts in six
+    bands of 10 mm against the fluid's, chi^2 p > 0.001; drawing the midpoint and the
+    direction together would leave the outer bands, within L0/2 of a wall, with a
+    fraction of their share), and the fibres in the outer bands lie along the walls
+    (<p_x^2> below the inner bands' and below the isotropic 1/3)."""
+    from scipy import stats
+    dx, width, n = 0.005, 0.06, 1500
+    cfg = _cfg("spacing_m=0.005", "fibres.length_m=0.03")
+    fields = _box((width, 0.3, 0.3), dx)
+    out = place_fibres(fields, cfg, n, np.random.default_rng(11))
+    a, b = _ends(out)
+    mid, p = 0.5 * (a + b), (b - a) / np.linalg.norm(b - a, axis=1)[:, None]
+    edges = np.linspace(0.0, width, 7)
+    fluid_x = fields["x"][fields["kind"] == FLUID, 0]
+    share = np.histogram(fluid_x, edges)[0] / len(fluid_x)
+    observed = np.histogram(mid[:, 0], edges)[0]
+    chi2 = ((observed - n * share) ** 2 / (n * share)).sum()
+    assert stats.chi2.sf(chi2, 5) > 1e-3, (observed, n * share)
+    band = np.digitize(mid[:, 0], edges[1:-1])
+    outer, inner = np.isin(band, (0, 5)), np.isin(band, (2, 3))
+    px2_outer, px2_inner = (p[outer, 0] ** 2).mean(), (p[inner, 0] ** 2).mean()
+    assert px2_outer < 0.8 * px2_inner and px2_outer < 1 / 3, (px2_outer, px2_inner)
 
 
 def test_placement_repeats_with_the_seed():
