@@ -80,3 +80,27 @@ def test_roussel_coussot_spread(tmp_path, tau0_pa, end_s, error_max):
     t, d = np.array(s["spread_history"]).T
     late = t > 0.6 * end_s
     assert (d[late][-1] - d[late][0]) / (t[late][-1] - t[late][0]) < 0.03  # m/s
+
+
+def test_roussel_coussot_spread_comes_to_rest_at_paper_resolution(tmp_path):
+    """Roussel & Coussot at the paper's dx = 6.15 mm (23,656 mix particles, 85,900 in
+    all) on 2 ranks, tau0 = 200 Pa, released at once: the spread comes to rest (its
+    diameter grows by less than 1 mm/s over the last 0.5 s) and the run stops there, at a
+    radius within 5% of R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5) = 0.227 m, with the
+    mix's volume under its top kept within 5%. Measured: at rest at 2.61 s, -2.6%,
+    share 1.02, H/R 0.25 (482 steps, 225 s). Before the incremental projection this
+    spread crept by 5 mm/s at 5 s."""
+    out = tmp_path / "rc-paper"
+    run_mpi("run_case.py", 2, out, "slump-bingham", "--end-time", "4",
+            "--set", "fluid.yield_stress_pa=200", "geometry.lift_time_s=0",
+            "output.interval_s=10", timeout=1500)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["spacing_m"] == 0.00615 and s["fluid_particles"] == 23656
+    assert s["at_rest"] is True
+    assert s["time_to_rest_s"] == pytest.approx(s["simulated_time_s"]) and s["simulated_time_s"] < 4
+    assert abs(s["spread_radius_error"]) < 0.05, s["spread_radius_error"]
+    assert abs(s["spread_profile_volume_share"] - 1) < 0.05, s["spread_profile_volume_share"]
+    assert s["height_over_radius"] < 0.3
+    t, d = np.array(s["spread_history"]).T
+    late = t > t[-1] - 0.5
+    assert abs(d[late][-1] - d[late][0]) / (t[late][-1] - t[late][0]) < 1e-3  # m/s
