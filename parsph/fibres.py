@@ -25,7 +25,7 @@ import numpy as np
 from decomposition import Box
 from decomposition.groups import group_members
 
-from .kernels import w_wendland_array
+from . import operators as op
 from .kinds import FIBRE_END, FLUID, WALL
 from .neighbours import build_neighbours
 
@@ -110,11 +110,12 @@ def _end_search(ends: np.ndarray, x: np.ndarray, fluid: np.ndarray, wall: np.nda
     xi, image_of = _periodic_images(x, box, 2.0 * dx)
     pts = np.ascontiguousarray(np.concatenate([ends, xi]))
     off, idx, r = build_neighbours(pts, 2.0 * dx, len(ends))
+    # the fluid's kernel sum at each end: the ends themselves weigh nothing
+    weight = np.concatenate([np.zeros(len(ends)), np.where(fluid[image_of], dx ** 3, 0.0)])
+    fill = op.kernel_density(off, idx, r, weight, dx)
     row = np.repeat(np.arange(len(ends)), np.diff(off))
     keep = idx >= len(ends)
     row, j, d = row[keep], image_of[idx[keep] - len(ends)], r[keep]
-    fill = np.bincount(row, weights=np.where(fluid[j], w_wendland_array(d, dx), 0.0),
-                       minlength=len(ends)) * dx ** 3
     blocked = np.bincount(row, weights=wall[j] & (d < WALL_CLEARANCE * dx), minlength=len(ends)) > 0
     return row, j, d, (fill >= INSIDE_FILL) & ~blocked
 

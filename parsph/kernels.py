@@ -42,17 +42,15 @@ This closed form has no division by :math:`r`. It is finite at :math:`r = 0`,
 where it equals :math:`-5\alpha_D / h^2`. It is the factor used in the
 pressure-Laplacian and gradient sums.
 
-All functions are scalar ``numba.njit`` functions (``w_wendland_array`` is the loop of
-``w_wendland`` over an array). They can be called from other jitted code or from plain
-Python.
+All functions are scalar ``numba.njit`` functions. They can be called from
+other jitted code or from plain Python.
 """
 
 import math
 
-import numpy as np
 from numba import njit
 
-__all__ = ["w_wendland", "w_wendland_array", "dwdr_wendland", "f_wendland", "SUPPORT_FACTOR"]
+__all__ = ["w_wendland", "dwdr_wendland", "f_wendland", "SUPPORT_FACTOR"]
 
 #: Support radius in units of the smoothing length: ``h_support = 2 h``.
 SUPPORT_FACTOR = 2.0
@@ -82,15 +80,6 @@ def w_wendland(r, h):
     t = 1.0 - 0.5 * q
     t2 = t * t
     return _ALPHA_COEF / (h * h * h) * t2 * t2 * (2.0 * q + 1.0)
-
-
-@njit(cache=True, fastmath=False)
-def w_wendland_array(r, h):
-    """:func:`w_wendland` of every distance of the array ``r``."""
-    out = np.empty(r.shape[0])
-    for k in range(r.shape[0]):
-        out[k] = w_wendland(r[k], h)
-    return out
 
 
 @njit(cache=True, fastmath=False)

@@ -209,6 +209,9 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
     for key in RECORD_KEYS:
         x.setdefault(key, 0)
     fault, delay = Fault.from_env(), step_delay_s()
+    # the case's figures for the progress line, computed only when a line is written
+    case_text = ((lambda: case.progress_text(state.history, cfg))
+                 if hasattr(case, "progress_text") else None)
     health_s = 0.0  # wall seconds in the checks, this rank, this run segment
     timer.start()
     while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
@@ -265,9 +268,7 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
             x["rebalances"] += int(moved)
             timer.lap("migration")
         progress.step(state.t, state.steps, dt, rep.pressure_iterations, rep.viscous_iterations,
-                      rep.max_speed, force=state.steps == 1,
-                      case_text=(lambda: case.progress_text(state.history, cfg))
-                      if hasattr(case, "progress_text") else None)
+                      rep.max_speed, force=state.steps == 1, case_text=case_text)
         if series.due(state.t):
             snapshot()
         if checkpoints.due(state.t):

@@ -4,8 +4,8 @@ import pytest
 
 from decomposition import Box
 from parsph.config import load_config
-from parsph.fibres import (WALL_CLEARANCE, FibrePlacementError, end_mass, fibre_count, fibre_pairs, fibre_volume,
-                           hold_length, length_error, place_fibres)
+from parsph.fibres import (WALL_CLEARANCE, FibrePlacementError, end_mass, fibre_count, fibre_pairs,
+                           fibre_volume, hold_length, length_error, place_fibres)
 from parsph.geometry import box_wall_normals, lattice, wall_shell
 from parsph.kinds import FIBRE_END, FLUID, WALL
 from parsph.cases.common import particle_fields
@@ -27,10 +27,14 @@ def test_count_given_directly_wins():
     assert fibre_count(_cfg(), 23581) == 0
 
 
+def _box(size, dx, rho=2400.0):
+    fluid = lattice((0, 0, 0), size, dx)
+    wall = wall_shell((0, 0, 0), size, dx, 2)
+    return particle_fields(fluid, wall, dx, rho, *box_wall_normals(wall, (0, 0, 0), size))
+
+
 def _cube(side, dx, rho=2400.0):
-    fluid = lattice((0, 0, 0), (side, side, side), dx)
-    wall = wall_shell((0, 0, 0), (side, side, side), dx, 2)
-    return particle_fields(fluid, wall, dx, rho, *box_wall_normals(wall, (0, 0, 0), (side, side, side)))
+    return _box((side, side, side), dx, rho)
 
 
 def _ends(fields):
@@ -42,8 +46,8 @@ def test_random_fibres_are_isotropic_inside_the_fluid_and_clear_of_walls():
     """3000 fibres of 10 mm in a 0.3 m cube (dx = 1 cm): directions uniform on the
     sphere (each |p_i| has mean 1/2 and <p p> = I/3 within 4 sampling errors; no
     clustering on lattice directions), every end inside the fluid and at least
-    WALL_CLEARANCE dx from every wall particle, the length exact, the mass of the mixture plus the fibres'
-    excess conserved."""
+    WALL_CLEARANCE dx from every wall particle, the length exact, the mass of the mixture
+    plus the fibres' excess conserved."""
     dx, side, n = 0.01, 0.3, 3000
     cfg = _cfg("spacing_m=0.01", "fibres.length_m=0.01")
     fields = _cube(side, dx)
@@ -71,12 +75,6 @@ def test_random_fibres_are_isotropic_inside_the_fluid_and_clear_of_walls():
     np.testing.assert_allclose(out["m"][out["kind"] == FIBRE_END],
                                end_mass(cfg, 2400.0 * dx ** 3, 2400.0), rtol=1e-14)
     assert len(out["x"]) == len(fields["x"])  # ends replace fluid particles
-
-
-def _box(size, dx, rho=2400.0):
-    fluid = lattice((0, 0, 0), size, dx)
-    wall = wall_shell((0, 0, 0), size, dx, 2)
-    return particle_fields(fluid, wall, dx, rho, *box_wall_normals(wall, (0, 0, 0), size))
 
 
 def test_fibres_fill_a_narrow_gap_evenly_and_lie_along_its_walls():

@@ -1,18 +1,24 @@
 """The CG solve's machinery, on one rank, against direct references: the symmetric CSR
 matvec against masked_matvec, the two-level preconditioner against its definition
-(SPD, E = Z^T A Z), CG with it against a direct solve, and the phase timer."""
+(SPD, E = Z^T A Z), CG with it against a direct solve, the phase timer, and the time
+step's rule."""
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.sparse
 import scipy.sparse.linalg
 from mpi4py import MPI
 
-from decomposition import Box, Distributor, cg
+from decomposition import Box, Distributor, ParticleSet, cg
 from parsph import csr
 from parsph import operators as op
 from parsph import preconditioner as pc
+from parsph.config import load_config
 from parsph.geometry import lattice
+from parsph.isph import time_step
 from parsph.neighbours import build_neighbours
+from parsph.simulation import physics_from_config
 from parsph.timing import PhaseTimer
 
 DX = 0.1
@@ -168,7 +174,6 @@ def test_phase_timer_laps_and_steps():
     assert t.steps[0]["counts"] == {"pressure_iterations": 7} and t.steps[1]["counts"] == {}
 
 
-
 @pytest.mark.parametrize("remaining,expected", [
     (10.0, 0.01),       # far from the end: the body-force limit
     (0.015, 0.0075),    # between one and two steps: two equal halves, no sliver
@@ -178,12 +183,6 @@ def test_phase_timer_laps_and_steps():
 def test_time_step_splits_the_last_two_steps_evenly(remaining, expected):
     """dt = C sqrt(h/g) at rest (C = 0.1, h = 0.0981 m, g = 9.81 m/s^2: 0.01 s); a
     remainder between dt and 2 dt is taken as two steps of half of it."""
-    import dataclasses
-
-    from decomposition import ParticleSet
-    from parsph.config import load_config
-    from parsph.isph import time_step
-    from parsph.simulation import physics_from_config
     ph = dataclasses.replace(physics_from_config(load_config("hydrostatic", [])), dt_max=1.0,
                              h=0.0981, body_force_dt=0.1, gravity=(0.0, 0.0, -9.81))
     ps = ParticleSet({"id": np.arange(3), "x": np.zeros((3, 3)), "v": np.zeros((3, 3))})

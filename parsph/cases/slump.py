@@ -185,18 +185,22 @@ def _series(history):
     return t, d
 
 
-def at_rest(history, cfg) -> float | None:
-    """The time at which the spread came to rest (module docstring), or None."""
-    if not history:
-        return None
+def _window_rate(history) -> tuple[float, float, float | None]:
+    """(t, mean diameter) of the last entry and the diameter's growth over the last
+    REST_WINDOW_S, m/s (None with a single entry)."""
     t_end, d_end = history[-1][0], history[-1][1][0]
-    if t_end < cfg.geometry.lift_time_s + REST_WINDOW_S:
-        return None
     # called every step: look up the start of the window, not the whole series
     k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
     t0, d0 = history[k][0], history[k][1][0]
-    rate = (d_end - d0) / max(t_end - t0, 1e-12)
-    return float(t_end) if rate < REST_RATE_M_S else None
+    return t_end, d_end, ((d_end - d0) / (t_end - t0) if t_end > t0 else None)
+
+
+def at_rest(history, cfg) -> float | None:
+    """The time at which the spread came to rest (module docstring), or None."""
+    if not history or history[-1][0] < cfg.geometry.lift_time_s + REST_WINDOW_S:
+        return None
+    t_end, _, rate = _window_rate(history)
+    return float(t_end) if rate is not None and rate < REST_RATE_M_S else None
 
 
 def done(history, cfg) -> bool:
@@ -209,13 +213,8 @@ def progress_text(history, cfg) -> str:
     the last REST_WINDOW_S, the rate the rest test compares with 1 mm/s."""
     if not history:
         return ""
-    t_end, d_end = history[-1][0], history[-1][1][0]
-    k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
-    t0, d0 = history[k][0], history[k][1][0]
-    text = f"spread {1e3 * d_end:.0f} mm"
-    if t_end > t0:
-        text += f" ({1e3 * (d_end - d0) / (t_end - t0):+.1f} mm/s)"
-    return text
+    _, d_end, rate = _window_rate(history)
+    return f"spread {1e3 * d_end:.0f} mm" + (f" ({1e3 * rate:+.1f} mm/s)" if rate is not None else "")
 
 
 def metrics(ps, dist, cfg, history) -> dict:
