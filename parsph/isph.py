@@ -264,7 +264,10 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     vol_a = np.concatenate([ps["vol"], gh["vol"]])
     rho_a = np.concatenate([ps["rho"], gh["rho"]])
     kind_a = np.concatenate([ps["kind"], gh["kind"]])
-    off, idx, r_ij = build_neighbours(xa, support, n)
+    # a wall's row needs its fluid neighbours only (its pressure row couples to the
+    # fluid alone, its viscous row is known): the pairs of two walls are left out, half
+    # of a slump's pairs once the spread covers the plate
+    off, idx, r_ij = build_neighbours(xa, support, n, skip=kind_a == WALL)
     tm.lap("neighbours")
     divr = op.divergence_of_position(off, idx, xa, vol_a, h)
     gc = op.concentration_gradient(off, idx, xa, vol_a, h, ph.dx)
@@ -362,7 +365,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     x_new = ps["x"] + dt * v_new
     if ph.shifting > 0:
         x_new -= (ph.shifting * h * dt * np.sqrt((v_new ** 2).sum(axis=1)))[:, None] * shift_direction(
-            ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h)
+            ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h,
+            kind_a != WALL)
     stretch = hold_length(x_new, v_new, ps.groups, ps.ids, ph.fibre_length, dist.box)
     ps["x"], ps["v"] = x_new, v_new
 
@@ -373,15 +377,15 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     return ps, report
 
 
-def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h):
+def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h, fluid_a):
     r"""The direction s_i of the particle shift dr_i = -A h |u_i| dt s_i (Lind et al.
     2012). Inside the fluid (no free surface, |grad C| h below half the detection
     threshold) s = grad C. On a free-surface particle grad C is mostly the surface
     itself, and shifting along it would push particles out through the surface or pack
     them against it: there s = (I - n n) grad C, only its part along the surface, with
-    the surface normal n from the kernel average of grad C over the neighbours (the
-    average keeps the surface's direction and drops the particle-scale disorder that
-    the tangential part carries). Without it a layer one or two particles thick (all of
+    the surface normal n from the kernel average of grad C over the neighbours in the
+    mix (``fluid_a`` over owned + ghost rows; the average keeps the surface's direction
+    and drops the particle-scale disorder that the tangential part carries). Without it a layer one or two particles thick (all of
     it surface: a late slump spread) is never reordered and clumps."""
     s = np.zeros_like(gc)
     interior = movable & ~free & (gc_h < 0.5 * FREE_SURFACE_GRADIENT)
@@ -393,7 +397,8 @@ def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h)
     if dist.count(int(near.sum())) == 0:
         return s
     gc_a = np.concatenate([gc, dist.refresh(gc)])
-    normal = op.kernel_average(off, idx, r_ij, vol_a, gc_a, h)
+    # the fluid's surface: a wall's grad C, from its fluid neighbours alone, is not it
+    normal = op.kernel_average(off, idx, r_ij, vol_a, gc_a, h, fluid_a)
     length = np.sqrt((normal ** 2).sum(axis=1))
     # a particle with no clear surface direction (a droplet) is left where it is
     near &= length * h > 0.1 * FREE_SURFACE_GRADIENT
@@ -442,13 +447,12 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
     # Walls are not a conductor: with wall-wall couplings the pressure flux of the fluid
     # would leak through the wall and exit at the free surface beside it (the base
     # pressure then falls by the share of wall in the cross-section). A wall row couples
-    # to the fluid only and carries the Neumann condition of the projection
-    # (op.wall_pressure_source); the matrix stays symmetric.
-    row = np.repeat(np.arange(n), np.diff(off))
+    # to the fluid only (the neighbour lists hold no pair of two walls) and carries the
+    # Neumann condition of the projection (op.wall_pressure_source); the matrix stays
+    # symmetric. A wall without fluid couplings has no row.
     wall_a = kind_a == WALL
-    c = np.where(wall_a[row] & wall_a[idx], 0.0, c)
     wall = wall_a[:n]
-    lonely = wall & (np.bincount(row, weights=c, minlength=n) == 0.0)
+    lonely = wall & (op.assemble_diagonal(off, c, 1.0, np.zeros(n), np.ones(n, bool)) == 0.0)
     # a free-surface particle with a clear outward normal gets p = 0 at the surface half a
     # spacing beyond it (op.surface_weights); one without (a lone droplet) gets p = 0
     gc_norm = np.sqrt((gc ** 2).sum(axis=1))

@@ -33,6 +33,10 @@ Algorithm
    query ``i != j`` within ``radius``. Because ``j`` increases, every row
    comes out sorted with no extra sort.
 
+An optional ``skip`` flag per point leaves out the pairs of two flagged
+points in both passes (the solver flags its walls: a wall needs only its
+fluid neighbours).
+
 The pair test is ``d2 < radius**2`` with
 ``d2 = dx*dx + dy*dy + dz*dz`` and ``d = x_i - x_j``, evaluated in that
 order. The distance is ``sqrt(d2)``. :func:`pairs_brute_force` uses the same
@@ -123,17 +127,23 @@ def _count_pass(xsrc, xs, r2, ncx, ncy, ncz, span, src_start, cell_start,
                 counts):
     """Add the number of sources within ``sqrt(r2)`` to each query.
 
-    The sources are visited cell by cell (``xsrc`` holds all points sorted by
-    cell, and ``src_start`` gives the cell boundaries), so memory is read
-    locally. Counting does not depend on the order. ``counts`` is indexed by
-    the sorted query position ``k``. The test is branch-free, and every query
-    also counts itself (distance 0). The caller removes that self count.
+    Points are sorted by the key ``2 cell + skip``: the unskipped points of a
+    cell come before its skipped ones. The sources are visited key by key
+    (``xsrc`` holds all points in that order, and ``src_start`` gives the key
+    boundaries), so memory is read locally. Counting does not depend on the
+    order. ``counts`` is indexed by the sorted query position ``k``. The test
+    is branch-free. An unskipped source tests every query of the 27
+    surrounding cells, a skipped one only their unskipped queries, so a pair
+    of two skipped points is never counted. Every unskipped query also counts
+    itself (distance 0); the caller removes that self count.
     """
-    for cell_id in range(ncx * ncy * ncz):
-        m0 = src_start[cell_id]
-        m1 = src_start[cell_id + 1]
+    for key in range(2 * ncx * ncy * ncz):
+        m0 = src_start[key]
+        m1 = src_start[key + 1]
         if m0 == m1:
             continue
+        skipped = key & 1
+        cell_id = key >> 1
         c0 = cell_id % ncz
         b0 = (cell_id // ncz) % ncy
         a0 = cell_id // (ncz * ncy)
@@ -150,25 +160,52 @@ def _count_pass(xsrc, xs, r2, ncx, ncy, ncz, span, src_start, cell_start,
             for a in range(alo, ahi + 1):
                 for b in range(blo, bhi + 1):
                     base = (a * ncy + b) * ncz
-                    # cells (a, b, clo..chi) are contiguous in sorted order
-                    k0 = cell_start[base + clo]
-                    k1 = cell_start[base + chi + 1]
-                    for k in range(k0, k1):
-                        d0 = xs[k, 0] - xj0
-                        d1 = xs[k, 1] - xj1
-                        d2 = xs[k, 2] - xj2
-                        s = d0 * d0 + d1 * d1 + d2 * d2
-                        counts[k] += s < r2
+                    if skipped:
+                        for c in range(clo, chi + 1):
+                            # the unskipped queries of cell (a, b, c)
+                            _count_range(xs, xj0, xj1, xj2, r2,
+                                         cell_start[2 * (base + c)],
+                                         cell_start[2 * (base + c) + 1], counts)
+                    else:
+                        # cells (a, b, clo..chi) are contiguous in sorted order
+                        _count_range(xs, xj0, xj1, xj2, r2, cell_start[2 * (base + clo)],
+                                     cell_start[2 * (base + chi + 1)], counts)
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _count_range(xs, xj0, xj1, xj2, r2, k0, k1, counts):
+    for k in range(k0, k1):
+        d0 = xs[k, 0] - xj0
+        d1 = xs[k, 1] - xj1
+        d2 = xs[k, 2] - xj2
+        s = d0 * d0 + d1 * d1 + d2 * d2
+        counts[k] += s < r2
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _fill_range(xs, xj0, xj1, xj2, r2, k0, k1, j, order, cursor, indices, distances):
+    for k in range(k0, k1):
+        # d = x_i - x_j, summed in the same order as the brute-force reference
+        d0 = xs[k, 0] - xj0
+        d1 = xs[k, 1] - xj1
+        d2 = xs[k, 2] - xj2
+        s = d0 * d0 + d1 * d1 + d2 * d2
+        if s < r2 and order[k] != j:
+            pos = cursor[k]
+            indices[pos] = j
+            distances[pos] = math.sqrt(s)
+            cursor[k] = pos + 1
 
 
 @njit(cache=True, fastmath=False)
 def _fill_pass(x, xs, r2, cc, ncx, ncy, ncz, span, cell_start, order,
-               cursor, indices, distances):
+               cursor, indices, distances, skip):
     """Store every pair. The sources are visited in ascending ``j``.
 
     ``cursor[k]`` holds the next free slot in the row of query ``order[k]``.
     Because ``j`` increases through the loop, every row is filled in
-    ascending neighbour index.
+    ascending neighbour index. A skipped source scans only the unskipped
+    queries, as in :func:`_count_pass`.
     """
     n = x.shape[0]
     for j in range(n):
@@ -187,20 +224,15 @@ def _fill_pass(x, xs, r2, cc, ncx, ncy, ncz, span, cell_start, order,
         for a in range(alo, ahi + 1):
             for b in range(blo, bhi + 1):
                 base = (a * ncy + b) * ncz
-                k0 = cell_start[base + clo]
-                k1 = cell_start[base + chi + 1]
-                for k in range(k0, k1):
-                    # d = x_i - x_j, summed in the same order as the
-                    # brute-force reference
-                    d0 = xs[k, 0] - xj0
-                    d1 = xs[k, 1] - xj1
-                    d2 = xs[k, 2] - xj2
-                    s = d0 * d0 + d1 * d1 + d2 * d2
-                    if s < r2 and order[k] != j:
-                        pos = cursor[k]
-                        indices[pos] = j
-                        distances[pos] = math.sqrt(s)
-                        cursor[k] = pos + 1
+                if skip[j]:
+                    for c in range(clo, chi + 1):
+                        _fill_range(xs, xj0, xj1, xj2, r2, cell_start[2 * (base + c)],
+                                    cell_start[2 * (base + c) + 1], j, order, cursor,
+                                    indices, distances)
+                else:
+                    _fill_range(xs, xj0, xj1, xj2, r2, cell_start[2 * (base + clo)],
+                                cell_start[2 * (base + chi + 1)], j, order, cursor,
+                                indices, distances)
 
 
 @njit(cache=True, fastmath=False)
@@ -218,19 +250,21 @@ def _gather_rows(x, order):
 
 @njit(cache=True, fastmath=False)
 def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
-                       span):
-    """Cell-list neighbour search, returning CSR ``(offsets, indices, dist)``."""
+                       span, skip):
+    """Cell-list neighbour search, returning CSR ``(offsets, indices, dist)``;
+    no pair of two points with ``skip`` set."""
     n = x.shape[0]
     n_cells = ncx * ncy * ncz
     cc = _cell_coords(x, xmin, 1.0 / cell, ncx, ncy, ncz)
-    cell_of = np.empty(n, dtype=np.int64)
+    # the sort key 2 cell + skip puts a cell's skipped points after its others
+    key = np.empty(n, dtype=np.int64)
     for p in range(n):
-        cell_of[p] = (cc[p, 0] * ncy + cc[p, 1]) * ncz + cc[p, 2]
-    # queries sorted by cell (the targets of both passes)
-    cell_start, order = _counting_sort(cell_of, n_query, n_cells)
+        key[p] = 2 * ((cc[p, 0] * ncy + cc[p, 1]) * ncz + cc[p, 2]) + skip[p]
+    # queries sorted by key (the targets of both passes)
+    cell_start, order = _counting_sort(key, n_query, 2 * n_cells)
     xs = _gather_rows(x, order)
-    # all points sorted by cell (the sources of the counting pass)
-    src_start, src_order = _counting_sort(cell_of, n, n_cells)
+    # all points sorted by key (the sources of the counting pass)
+    src_start, src_order = _counting_sort(key, n, 2 * n_cells)
     xsrc = _gather_rows(x, src_order)
 
     r2 = radius * radius
@@ -241,10 +275,11 @@ def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
     offsets = np.empty(n_query + 1, dtype=np.int64)
     offsets[0] = 0
     counts = np.empty(n_query, dtype=np.int64)
-    # remove the self pair (d2 = 0 passes the test unless r2 underflowed)
+    # remove the self pair (d2 = 0 passes the test unless r2 underflowed, or
+    # the point is skipped)
     self_count = 1 if r2 > 0.0 else 0
     for k in range(n_query):
-        counts[order[k]] = cursor[k] - self_count
+        counts[order[k]] = cursor[k] - (0 if skip[order[k]] else self_count)
     for i in range(n_query):
         offsets[i + 1] = offsets[i] + counts[i]
     total = offsets[n_query]
@@ -253,7 +288,7 @@ def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
     for k in range(n_query):
         cursor[k] = offsets[order[k]]
     _fill_pass(x, xs, r2, cc, ncx, ncy, ncz, span, cell_start, order,
-               cursor, indices, distances)
+               cursor, indices, distances, skip)
     for k in range(n_query):
         if cursor[k] != offsets[order[k] + 1]:
             raise RuntimeError("neighbour count and fill passes disagree")
@@ -293,6 +328,17 @@ def _check_inputs(x, radius, n_query):
     return radius, int(n_query)
 
 
+def _check_skip(skip, n):
+    """``skip`` as a bool array of length ``n`` (all False for None)."""
+    if skip is None:
+        return np.zeros(n, dtype=np.bool_)
+    if not isinstance(skip, np.ndarray) or skip.dtype != np.bool_ or skip.shape != (n,):
+        raise ValueError(f"skip must be a bool array of shape ({n},), got "
+                         f"{getattr(skip, 'dtype', type(skip).__name__)} "
+                         f"{getattr(skip, 'shape', '')}")
+    return np.ascontiguousarray(skip)
+
+
 def _grid(x, radius, subdiv=_SUBDIV):
     """Grid covering the bounding box of ``x``.
 
@@ -324,7 +370,7 @@ def _grid(x, radius, subdiv=_SUBDIV):
     return np.ascontiguousarray(xmin, dtype=np.float64), cell, nc, span
 
 
-def build_neighbours(x, radius, n_query):
+def build_neighbours(x, radius, n_query, skip=None):
     """Fixed-radius neighbour lists of the query points, in CSR form.
 
     Parameters
@@ -337,6 +383,11 @@ def build_neighbours(x, radius, n_query):
         ``|x_i - x_j| < radius`` (strict inequality).
     n_query : int
         Number of query points, ``0 <= n_query <= n``.
+    skip : ndarray of bool, shape (n,), optional
+        Points whose pairs among themselves are left out: a pair ``(i, j)``
+        is listed unless both ``skip[i]`` and ``skip[j]`` are set (the
+        solver's wall particles, which only need their fluid neighbours).
+        The lists stay symmetric.
 
     Returns
     -------
@@ -354,8 +405,9 @@ def build_neighbours(x, radius, n_query):
     ------
     ValueError
         If ``x`` is not a C-contiguous float64 ``(n, 3)`` array with finite
-        values, if ``radius`` is not finite and positive, or if ``n_query``
-        is not an integer in ``[0, n]``.
+        values, if ``radius`` is not finite and positive, if ``n_query``
+        is not an integer in ``[0, n]``, or if ``skip`` is not a bool array
+        of length ``n``.
 
     Notes
     -----
@@ -372,6 +424,7 @@ def build_neighbours(x, radius, n_query):
     still exact.
     """
     radius, n_query = _check_inputs(x, radius, n_query)
+    skip = _check_skip(skip, x.shape[0])
     n = x.shape[0]
     if n == 0 or n_query == 0:
         return (np.zeros(n_query + 1, dtype=np.int64),
@@ -379,17 +432,19 @@ def build_neighbours(x, radius, n_query):
                 np.empty(0, dtype=np.float64))
     xmin, cell, (ncx, ncy, ncz), span = _grid(x, radius)
     return _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
-                              span)
+                              span, skip)
 
 
-def pairs_brute_force(x, radius, n_query):
+def pairs_brute_force(x, radius, n_query, skip=None):
     """Reference O(n^2) neighbour search in pure numpy (for tests).
 
     Same parameters, same returns and same pair test as
     :func:`build_neighbours`: for each query ``i`` it lists all
-    ``j != i`` with ``|x_i - x_j| < radius``, in ascending ``j``, in CSR form.
+    ``j != i`` with ``|x_i - x_j| < radius`` and not both skipped, in
+    ascending ``j``, in CSR form.
     """
     radius, n_query = _check_inputs(x, radius, n_query)
+    skip = _check_skip(skip, x.shape[0])
     r2 = radius * radius
     offsets = np.zeros(n_query + 1, dtype=np.int64)
     rows_j = []
@@ -399,6 +454,8 @@ def pairs_brute_force(x, radius, n_query):
         s = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
         mask = s < r2
         mask[i] = False
+        if skip[i]:
+            mask &= ~skip
         j = np.flatnonzero(mask).astype(np.int64)
         rows_j.append(j)
         rows_d.append(np.sqrt(s[j]))

@@ -377,10 +377,10 @@ def concentration_gradient(offsets, indices, x, vol, h, dx):
 
 
 @njit(cache=True)
-def kernel_average(offsets, indices, dist, vol, f, h):
+def kernel_average(offsets, indices, dist, vol, f, h, use):
     r"""<f>_i = (\sum_j V_j f_j W_ij) / (\sum_j V_j W_ij), the particle itself included:
     the Shepard-normalised kernel average of a vector field ``f`` over owned + ghost
-    rows, for the owned particles."""
+    rows, for the owned particles, over the neighbours j with ``use[j]``."""
     n = len(offsets) - 1
     out = np.zeros((n, 3))
     w0 = w_wendland(0.0, h)
@@ -391,6 +391,8 @@ def kernel_average(offsets, indices, dist, vol, f, h):
         a2 = s * f[i, 2]
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
+            if not use[j]:
+                continue
             w = vol[j] * w_wendland(dist[k], h)
             s += w
             a0 += w * f[j, 0]

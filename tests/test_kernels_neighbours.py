@@ -127,6 +127,29 @@ def test_uniform_matches_brute_force(seed, n):
         assert off[-1] > 20 * n     # the test is not trivially empty
 
 
+@pytest.mark.parametrize("n_query", [3000, 2000])
+def test_skipped_pairs_are_left_out(n_query):
+    # the solver's walls: a pair of two flagged points is left out, every other pair
+    # stays, against the brute-force search and against the full lists filtered
+    rng = np.random.default_rng(4)
+    x = rng.random((3000, 3))
+    skip = x[:, 2] < 0.4
+    radius = _radius_for(3000, 40)
+    off, idx, dist = build_neighbours(x, radius, n_query, skip=skip)
+    off_b, idx_b, dist_b = pairs_brute_force(x, radius, n_query, skip=skip)
+    np.testing.assert_array_equal(off, off_b)
+    np.testing.assert_array_equal(idx, idx_b)
+    np.testing.assert_allclose(dist, dist_b, rtol=0.0, atol=1e-12)
+    off_f, idx_f, dist_f = build_neighbours(x, radius, n_query)
+    row = np.repeat(np.arange(n_query), np.diff(off_f))
+    keep = ~(skip[row] & skip[idx_f])
+    np.testing.assert_array_equal(idx, idx_f[keep])
+    np.testing.assert_array_equal(dist, dist_f[keep])
+    assert 0 < keep.sum() < len(keep) and off[-1] == keep.sum()
+    with pytest.raises(ValueError, match="skip must be a bool array"):
+        build_neighbours(x, radius, n_query, skip=skip[:-1])
+
+
 @pytest.mark.parametrize("seed", [0, 5, 9])
 @pytest.mark.parametrize("frac", [0.0, 0.1, 0.5, 0.97])
 def test_with_ghosts_matches_brute_force(seed, frac):
@@ -259,7 +282,7 @@ def test_finer_cells_match_brute_force(subdiv):
     xmin, cell, (ncx, ncy, ncz), span = nb._grid(x, radius, subdiv)
     assert span == subdiv and span * cell >= radius
     got = nb._neighbours_kernel(x, 1500, radius, xmin, cell, ncx, ncy, ncz,
-                                span)
+                                span, np.zeros(len(x), np.bool_))
     ref = pairs_brute_force(x, radius, 1500)
     np.testing.assert_array_equal(got[0], ref[0])
     np.testing.assert_array_equal(got[1], ref[1])
