@@ -385,8 +385,9 @@ def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h,
     them against it: there s = (I - n n) grad C, only its part along the surface, with
     the surface normal n from the kernel average of grad C over the neighbours in the
     mix (``fluid_a`` over owned + ghost rows; the average keeps the surface's direction
-    and drops the particle-scale disorder that the tangential part carries). Without it a layer one or two particles thick (all of
-    it surface: a late slump spread) is never reordered and clumps."""
+    and drops the particle-scale disorder that the tangential part carries). Without
+    it a layer one or two particles thick (all of it surface: a late slump spread) is
+    never reordered and clumps."""
     s = np.zeros_like(gc)
     interior = movable & ~free & (gc_h < 0.5 * FREE_SURFACE_GRADIENT)
     s[interior] = gc[interior]
