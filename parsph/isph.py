@@ -269,8 +269,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # of a slump's pairs once the spread covers the plate
     off, idx, r_ij = build_neighbours(xa, support, n, skip=kind_a == WALL)
     tm.lap("neighbours")
-    divr = op.divergence_of_position(off, idx, xa, vol_a, h)
-    gc = op.concentration_gradient(off, idx, xa, vol_a, h, ph.dx)
+    divr, gc, corr, vsum = op.support_sums(off, idx, xa, vol_a, h, ph.dx)
     gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
     wall = ps["kind"] == WALL
     # div r alone misses surface particles beside a wall that rises above the fluid
@@ -285,7 +284,6 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     band = np.where(ps["free_surface"] != 0, 1.0, -1.0) * ph.free_surface_hysteresis
     free = ((divr < ph.free_surface_threshold + band)
             | ((gc_h > FREE_SURFACE_GRADIENT * (1.0 - band)) & (divr < FULL_SUPPORT + band))) & ~wall
-    corr = op.correction_matrices(off, idx, xa, vol_a, h)
     tm.lap("surface")
 
     # 2.-3. rheology and the implicit viscous predictor, as a fixed point: the apparent
@@ -320,7 +318,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         eta = apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap)
         eta_a = np.concatenate([eta, dist.refresh(eta)])
         previous = v_star
-        v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a,
+        v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a, eta_a,
                                          normal_a, depth_a, beta_a, accel, previous, tm)
         vis_iters += vis.iterations
         if sweep + 1 < ph.picard_iterations:
@@ -347,10 +345,10 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         # compression is that of the particles' volumes, sum_j V_j W_ij against the
         # resting lattice's: the mass sum would take a heavier neighbour (a fibre end,
         # an aggregate) for compression
-        rho_k = op.kernel_density(off, idx, r_ij, vol_a, h) / ph.lattice_density
+        rho_k = vsum / ph.lattice_density
         full = ~wall & ~free & (divr > FULL_SUPPORT)
         div = div + np.where(full, ph.density_relaxation * (1.0 - rho_k) / dt, 0.0)
-    p, pre = _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm)
+    p, pre = _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm)
     ps["p"] = p
     ps["free_surface"] = free.astype(np.int8)
 
@@ -409,12 +407,12 @@ def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h,
     return s
 
 
-def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a, normal_a, depth_a,
+def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a, eta_a, normal_a, depth_a,
                        beta_a, accel, x0, tm):
     """The implicit viscous step (module docstring, phase 3) under the acceleration
     ``accel`` (n x 3, m/s^2) of the unknown rows."""
     n = len(ps)
-    c = ph.laplacian_factor * op.laplacian_weights(off, idx, xa, vol_a, eta_a, ph.h, True)
+    c = ph.laplacian_factor * op.laplacian_weights(off, idx, r_ij, vol_a, eta_a, ph.h, True)
     unknown_a = kind_a != WALL
     # no-slip walls by Morris's extrapolation; a slip wall (beta = -1) drops out
     c = op.no_slip_weights(off, idx, xa, ~unknown_a, normal_a, depth_a, c, eta_a, ph.dx, beta_a)
@@ -431,7 +429,8 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
         csr.matvec3(*system, diag, u_all, out)
         return out.copy()
 
-    precond = preconditioner(ph.preconditioner, dist, system, diag, unknown_a, ps["x"], ph.dx, 2.0 * ph.h, k=3)
+    precond = preconditioner(ph.preconditioner, dist, (off, idx, c, dt), diag, unknown_a, ps["x"], ph.dx,
+                             2.0 * ph.h, k=3)
     tm.lap("viscous_assembly")
     res = dist.cg(matvec, rhs, precond=precond, x0=x0,
                   rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
@@ -442,9 +441,9 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, xa, vol_a, kind_a, v_a, eta_a
     return res.x, res
 
 
-def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm):
+def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm):
     n = len(ps)
-    c = op.laplacian_weights(off, idx, xa, vol_a, 1.0 / rho_a, ph.h, True)
+    c = op.laplacian_weights(off, idx, r_ij, vol_a, 1.0 / rho_a, ph.h, True)
     # Walls are not a conductor: with wall-wall couplings the pressure flux of the fluid
     # would leak through the wall and exit at the free surface beside it (the base
     # pressure then falls by the share of wall in the cross-section). A wall row couples
@@ -485,7 +484,7 @@ def _pressure(ps, dist, ph, dt, off, idx, xa, vol_a, rho_a, kind_a, vs_a, div, f
             return out.copy()
 
         # a closed domain's E is singular (the constant): Jacobi
-        precond = preconditioner("jacobi" if closed else ph.preconditioner, dist, system, diag,
+        precond = preconditioner("jacobi" if closed else ph.preconditioner, dist, (off, idx, c, 1.0), diag,
                                  unknown_a, ps["x"], ph.dx, 2.0 * ph.h)
         tm.lap("pressure_assembly")
         res = dist.cg(matvec, rhs, precond=precond, x0=np.where(unknown, x0, 0.0),

@@ -36,19 +36,90 @@ def separation(x, i, j):
 
 
 @njit(cache=True)
-def divergence_of_position(offsets, indices, x, vol, h):
-    r"""div r_i = -\sum_j V_j r_ij . grad W_ij: 3 inside the fluid, about 1.5 at a flat
-    free surface (Lee et al. 2008)."""
+def support_sums(offsets, indices, x, vol, h, dx):
+    r"""The sums over each support that the step needs of the geometry alone, in one pass
+    over the pairs (they share |r_ij| and F_ij):
+
+    - div r_i = -\sum_j V_j r_ij . grad W_ij: 3 inside the fluid, about 1.5 at a flat
+      free surface (Lee et al. 2008);
+    - grad C_i = \sum_j V_j (1 + 0.2 (W_ij / W(dx))^4) grad W_ij, the particle
+      concentration gradient of Lind et al. (2012) with their anti-clumping term;
+    - L_i = (\sum_j V_j (x_j - x_i) \otimes grad W_ij)^{-1} (Bonet & Lok 1999), so that
+      a corrected gradient is exact for linear fields; where the sum is nearly singular
+      (a particle with few neighbours) L_i is the identity;
+    - the kernel sum of the volumes, \sum_j V_j W_ij with the particle itself
+      (:func:`kernel_density` with the volumes for masses).
+
+    Returns ``(divr, gradc, corr, vsum)``, shapes (n,), (n, 3), (n, 3, 3), (n,)."""
     n = len(offsets) - 1
-    out = np.zeros(n)
+    divr = np.zeros(n)
+    gradc = np.zeros((n, 3))
+    corr = np.zeros((n, 3, 3))
+    vsum = np.empty(n)
+    m = np.empty((3, 3))
+    w0 = w_wendland(0.0, h)
+    wdx = w_wendland(dx, h)
     for i in range(n):
+        m[:, :] = 0.0
         acc = 0.0
+        g0 = 0.0
+        g1 = 0.0
+        g2 = 0.0
+        s = vol[i] * w0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            r = separation(x, i, j)[3]
-            acc -= vol[j] * r * r * f_wendland(r, h)
-        out[i] = acc
-    return out
+            d0, d1, d2, r = separation(x, i, j)
+            fr = f_wendland(r, h)
+            w = w_wendland(r, h)
+            acc -= vol[j] * r * r * fr
+            q = w / wdx
+            fc = vol[j] * (1.0 + 0.2 * q * q * q * q) * fr
+            g0 += fc * d0
+            g1 += fc * d1
+            g2 += fc * d2
+            f = vol[j] * fr
+            # (x_j - x_i)_a (r_ij F)_b = -d_a d_b F
+            m[0, 0] -= d0 * d0 * f
+            m[0, 1] -= d0 * d1 * f
+            m[0, 2] -= d0 * d2 * f
+            m[1, 1] -= d1 * d1 * f
+            m[1, 2] -= d1 * d2 * f
+            m[2, 2] -= d2 * d2 * f
+            s += vol[j] * w
+        divr[i] = acc
+        gradc[i, 0] = g0
+        gradc[i, 1] = g1
+        gradc[i, 2] = g2
+        vsum[i] = s
+        _invert_correction(m, corr, i)
+    return divr, gradc, corr, vsum
+
+
+@njit(cache=True, inline="always")
+def _invert_correction(m, out, i):
+    """out[i] = m^{-1} for the upper half of the symmetric m, or the identity where
+    det m <= 0.05 (the support too thin for the correction)."""
+    m[1, 0] = m[0, 1]
+    m[2, 0] = m[0, 2]
+    m[2, 1] = m[1, 2]
+    det = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+           - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+           + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+    if det > 0.05:
+        inv = 1.0 / det
+        out[i, 0, 0] = (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) * inv
+        out[i, 0, 1] = (m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]) * inv
+        out[i, 0, 2] = (m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]) * inv
+        out[i, 1, 0] = (m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]) * inv
+        out[i, 1, 1] = (m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]) * inv
+        out[i, 1, 2] = (m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]) * inv
+        out[i, 2, 0] = (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]) * inv
+        out[i, 2, 1] = (m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]) * inv
+        out[i, 2, 2] = (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) * inv
+    else:
+        out[i, 0, 0] = 1.0
+        out[i, 1, 1] = 1.0
+        out[i, 2, 2] = 1.0
 
 
 @njit(cache=True)
@@ -62,51 +133,6 @@ def kernel_density(offsets, indices, dist, mass, h):
         for k in range(offsets[i], offsets[i + 1]):
             acc += mass[indices[k]] * w_wendland(dist[k], h)
         out[i] = acc
-    return out
-
-
-@njit(cache=True)
-def correction_matrices(offsets, indices, x, vol, h):
-    r"""L_i = (\sum_j V_j (x_j - x_i) \otimes grad W_ij)^{-1} (Bonet & Lok 1999), so that
-    a corrected gradient is exact for linear fields. Where the sum is nearly singular
-    (a particle with few neighbours) L_i is the identity."""
-    n = len(offsets) - 1
-    out = np.zeros((n, 3, 3))
-    m = np.empty((3, 3))
-    for i in range(n):
-        m[:, :] = 0.0
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            d0, d1, d2, r = separation(x, i, j)
-            f = vol[j] * f_wendland(r, h)
-            # (x_j - x_i)_a (r_ij F)_b = -d_a d_b F
-            m[0, 0] -= d0 * d0 * f
-            m[0, 1] -= d0 * d1 * f
-            m[0, 2] -= d0 * d2 * f
-            m[1, 1] -= d1 * d1 * f
-            m[1, 2] -= d1 * d2 * f
-            m[2, 2] -= d2 * d2 * f
-        m[1, 0] = m[0, 1]
-        m[2, 0] = m[0, 2]
-        m[2, 1] = m[1, 2]
-        det = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
-               - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-               + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
-        if det > 0.05:
-            inv = 1.0 / det
-            out[i, 0, 0] = (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) * inv
-            out[i, 0, 1] = (m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]) * inv
-            out[i, 0, 2] = (m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]) * inv
-            out[i, 1, 0] = (m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]) * inv
-            out[i, 1, 1] = (m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]) * inv
-            out[i, 1, 2] = (m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]) * inv
-            out[i, 2, 0] = (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]) * inv
-            out[i, 2, 1] = (m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]) * inv
-            out[i, 2, 2] = (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) * inv
-        else:
-            out[i, 0, 0] = 1.0
-            out[i, 1, 1] = 1.0
-            out[i, 2, 2] = 1.0
     return out
 
 
@@ -165,14 +191,16 @@ def shear_rate(grad):
 
 
 @njit(cache=True)
-def laplacian_weights(offsets, indices, x, vol, coef, h, harmonic):
+def laplacian_weights(offsets, indices, dist, vol, coef, h, harmonic):
     r"""Pair weights c_ij = V_i V_j k_ij |F~_ij| of a symmetric SPH Laplacian, with
     F~ = F r^2 / (r^2 + EPS2 h^2) and k_ij = coef_i + coef_j (arithmetic, the viscous
     operator of Morris et al. with coef = eta) or 4 coef_i coef_j / (coef_i + coef_j)
     (``harmonic``; with coef = 1/rho this is the pressure operator 2 * 2/(rho_i + rho_j)
     of Shao & Lo written for 1/rho).
 
-    ``sum_j c_ij (u_i - u_j) = -V_i (div k grad u)_i`` approximately.
+    ``sum_j c_ij (u_i - u_j) = -V_i (div k grad u)_i`` approximately. ``dist`` holds
+    |r_ij| of each pair (:func:`parsph.neighbours.build_neighbours`): read in order, it
+    costs less than the neighbours' positions.
     """
     out = np.empty(len(indices))
     n = len(offsets) - 1
@@ -180,8 +208,7 @@ def laplacian_weights(offsets, indices, x, vol, coef, h, harmonic):
     for i in range(n):
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            r = separation(x, i, j)[3]
-            r2 = r * r
+            r2 = dist[k] * dist[k]
             f = -f_wendland(np.sqrt(r2), h) * r2 / (r2 + e2)
             if harmonic:
                 kk = 4.0 * coef[i] * coef[j] / (coef[i] + coef[j])
@@ -354,25 +381,6 @@ def gradient(offsets, indices, x, p, vol, corr, h):
             a2 += f * d2
         for c in range(3):
             out[i, c] = corr[i, c, 0] * a0 + corr[i, c, 1] * a1 + corr[i, c, 2] * a2
-    return out
-
-
-@njit(cache=True)
-def concentration_gradient(offsets, indices, x, vol, h, dx):
-    r"""grad C_i = \sum_j V_j (1 + 0.2 (W_ij / W(dx))^4) grad W_ij, the particle
-    concentration gradient of Lind et al. (2012) with their anti-clumping term."""
-    n = len(offsets) - 1
-    out = np.zeros((n, 3))
-    wdx = w_wendland(dx, h)
-    for i in range(n):
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            d0, d1, d2, r = separation(x, i, j)
-            q = w_wendland(r, h) / wdx
-            f = vol[j] * (1.0 + 0.2 * q * q * q * q) * f_wendland(r, h)
-            out[i, 0] += f * d0
-            out[i, 1] += f * d1
-            out[i, 2] += f * d2
     return out
 
 

@@ -53,72 +53,54 @@ CELL_GROWTH = 1.1
 
 
 @njit(cache=True)
-def coarse_rows(offsets, indices, weights, diag, agg, cell_ijk, reach):
-    r"""AZ and E = Z^T A Z for A of :mod:`parsph.csr` (``agg`` is -1 on the known rows
-    and columns), as stencils: ``az[i, s]`` is (AZ)_iJ and ``e[I, s]`` is E_IJ for the
-    aggregate J at the cell offset s (in [-reach, reach]^3, ordered like a C array) from
-    the aggregate of i, or I. An owned-owned coupling of the upper half counts for both
-    rows, a coupling to a ghost for the owned row (the ghost's row is summed by its
-    owner), so the ranks' E add up to the whole. Also returns the number of couplings
+def coarse_rows(offsets, indices, weights, scale, diag, agg, cell_ijk, neighbour, reach):
+    r"""AZ as a CSR over the coarse unknowns and E = Z^T A Z as a stencil, for A of
+    :mod:`parsph.csr` given by its full neighbour lists (``offsets``, ``indices``,
+    the pair weights c_ij; a_ij = ``scale`` c_ij) and its diagonal; ``agg`` (owned +
+    ghosts) is -1 on the known rows and columns. Each owned row of AZ is summed in a
+    stencil of the (2 ``reach`` + 1)^3 cell offsets around its aggregate and written
+    out as (AZ)_iJ for the aggregate J = ``neighbour[I, s]`` at the offset s; ``e[I, s]``
+    sums the rows of the owned members of I, so the ranks' E add up to the whole.
+    Returns ``(az_off, az_col, az_val), e, dropped``, with the number of couplings
     beyond the stencil (across a periodic face), which are left out."""
     width = 2 * reach + 1
     last = width - 1
+    slots = width ** 3
     n = len(offsets) - 1
-    az = np.zeros((n, width ** 3))
-    e = np.zeros((cell_ijk.shape[0], width ** 3))
+    e = np.zeros((cell_ijk.shape[0], slots))
     centre = (reach * width + reach) * width + reach
+    local = np.zeros(slots)
+    az_off = np.zeros(n + 1, np.int64)
+    # at most a slot each (the pages past the last row are never touched)
+    az_col = np.empty(n * slots, np.int32)
+    az_val = np.empty(n * slots)
+    m = 0
     dropped = 0
     for i in range(n):
         a = agg[i]
-        if a < 0:
-            continue
-        az[i, centre] += diag[i]
-        e[a, centre] += diag[i]
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            b = agg[j]
-            if b < 0:
-                continue
-            d0 = cell_ijk[b, 0] - cell_ijk[a, 0] + reach
-            d1 = cell_ijk[b, 1] - cell_ijk[a, 1] + reach
-            d2 = cell_ijk[b, 2] - cell_ijk[a, 2] + reach
-            if d0 < 0 or d0 > last or d1 < 0 or d1 > last or d2 < 0 or d2 > last:
-                dropped += 1
-                continue
-            s = (d0 * width + d1) * width + d2
-            w = weights[k]
-            az[i, s] -= w
-            e[a, s] -= w
-            if j < n:
-                m = ((last - d0) * width + last - d1) * width + last - d2
-                az[j, m] -= w
-                e[b, m] -= w
-    return az, e, dropped
-
-
-@njit(cache=True)
-def compress_rows(az, agg, neighbour):
-    """AZ as a CSR over the coarse unknowns (offsets, columns int32, values) from its
-    stencil; ``neighbour[I, s]`` is the aggregate at the offset s from I."""
-    n, width = az.shape
-    count = 0
-    for i in range(n):
-        for s in range(width):
-            if az[i, s] != 0.0:
-                count += 1
-    off = np.zeros(n + 1, np.int64)
-    col = np.empty(count, np.int32)
-    val = np.empty(count)
-    m = 0
-    for i in range(n):
-        a = agg[i]
-        for s in range(width):
-            if az[i, s] != 0.0:
-                col[m] = neighbour[a, s]
-                val[m] = az[i, s]
-                m += 1
-        off[i + 1] = m
-    return off, col, val
+        if a >= 0:
+            local[centre] = diag[i]
+            for k in range(offsets[i], offsets[i + 1]):
+                b = agg[indices[k]]
+                if b < 0:
+                    continue
+                d0 = cell_ijk[b, 0] - cell_ijk[a, 0] + reach
+                d1 = cell_ijk[b, 1] - cell_ijk[a, 1] + reach
+                d2 = cell_ijk[b, 2] - cell_ijk[a, 2] + reach
+                if d0 < 0 or d0 > last or d1 < 0 or d1 > last or d2 < 0 or d2 > last:
+                    dropped += 1
+                    continue
+                local[(d0 * width + d1) * width + d2] -= scale * weights[k]
+            for s in range(slots):
+                v = local[s]
+                if v != 0.0:
+                    az_col[m] = neighbour[a, s]
+                    az_val[m] = v
+                    m += 1
+                    e[a, s] += v
+                    local[s] = 0.0
+        az_off[i + 1] = m
+    return (az_off, az_col[:m].copy(), az_val[:m].copy()), e, dropped
 
 
 @njit(cache=True)
@@ -219,9 +201,10 @@ def coarse_operator(stencil, neighbour):
     return scipy.sparse.csc_matrix((stencil[rows, slots], (rows, neighbour[rows, slots])), shape=(nc, nc))
 
 
-def preconditioner(kind, dist, system, diag, unknown_a, x, dx, reach_m, k=None):
-    """The inverse preconditioner for :func:`decomposition.cg.cg` of the system
-    ``(offsets, indices, weights)`` of :func:`parsph.csr.compact` with the diagonal
+def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
+    """The inverse preconditioner for :func:`decomposition.cg.cg` of the system of
+    :mod:`parsph.csr` given by its full neighbour lists and pair weights,
+    ``lists = (offsets, indices, c, scale)`` (a_ij = scale c_ij), the diagonal
     ``diag`` and the unknowns ``unknown_a`` (owned + ghosts): an array (Jacobi) or a
     :class:`TwoLevel` (module docstring). ``x`` are the owned positions, ``reach_m`` the
     longest coupling (the kernel support), ``k`` the trailing size of the unknown vectors
@@ -242,14 +225,14 @@ def preconditioner(kind, dist, system, diag, unknown_a, x, dx, reach_m, k=None):
     agg_a = np.concatenate([agg, dist.refresh(agg)]) if dist.halo is not None else agg
     # a neighbour within reach_m lies at most this many cells away along each axis
     reach = int(np.ceil(reach_m / cell * (1 + 1e-9)))
-    az, e, dropped = coarse_rows(*system, diag, agg_a, cell_ijk, reach)
     neighbour = neighbour_table(cell_ijk, number, shape, reach)
+    az, e, dropped = coarse_rows(*lists, diag, agg_a, cell_ijk, neighbour, reach)
     e = coarse_operator(dist.sum(e.ravel()).reshape(e.shape), neighbour)
     # E is SPD: no pivoting, a symmetric fill-reducing order
     lu = scipy.sparse.linalg.splu(e, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                   options={"SymmetricMode": True})
     deflate = dist.count(dropped) == 0
-    return TwoLevel(dist, dinv, agg, nc, lu, compress_rows(az, agg, neighbour), deflate)
+    return TwoLevel(dist, dinv, agg, nc, lu, az, deflate)
 
 
 class TwoLevel:

@@ -22,7 +22,7 @@ def cube():
 
 def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
     x, off, idx, r, vol, centre = cube
-    corr = op.correction_matrices(off, idx, x, vol, H)
+    corr = op.support_sums(off, idx, x, vol, H, DX)[2]
     NO_WALLS = (np.zeros(len(x), np.bool_), np.zeros((len(x), 3)), np.zeros(len(x)), DX, np.full(len(x), 1.5))
     p = 3.0 * x[:, 0] - 2.0 * x[:, 1] + 0.5 * x[:, 2]
     g = op.gradient(off, idx, x, p, vol, corr, H)
@@ -45,12 +45,12 @@ def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
 def test_laplacian_of_a_quadratic_and_free_surface_marker(cube):
     x, off, idx, r, vol, centre = cube
     coef = np.full(len(x), 0.5)
-    c = op.laplacian_weights(off, idx, x, vol, coef, H, False)
+    c = op.laplacian_weights(off, idx, r, vol, coef, H, False)
     u = x[:, 0] ** 2 + 2 * x[:, 2] ** 2  # laplacian 6, k = 0.5 + 0.5 = 1 -> div(k grad u) = 6 * 0.5
     row = np.repeat(np.arange(len(x)), np.diff(off))
     lap = -np.bincount(row, weights=c * (u[row] - u[idx]), minlength=len(x)) / vol
     assert np.allclose(lap[centre], 3.0, rtol=0.05)
-    divr = op.divergence_of_position(off, idx, x, vol, H)
+    divr = op.support_sums(off, idx, x, vol, H, DX)[0]
     assert np.all(divr[centre] > 2.9)
     top_face = (x[:, 2] > 1.15) & (np.abs(x[:, 0] - 0.6) < 0.2) & (np.abs(x[:, 1] - 0.6) < 0.2)
     assert np.all(divr[top_face] < 2.2)

@@ -34,9 +34,9 @@ def system():
     order = np.argsort(x[:, 2], kind="stable")
     x = np.ascontiguousarray(x[order])
     n = 512                                     # z < 0.8: owned; above: ghosts
-    off, idx, _ = build_neighbours(x, 2 * H, n)
+    off, idx, r = build_neighbours(x, 2 * H, n)
     vol = np.full(len(x), DX ** 3)
-    c = op.laplacian_weights(off, idx, x, vol, 1.0 / rng.uniform(1000, 2000, len(x)), H, True)
+    c = op.laplacian_weights(off, idx, r, vol, 1.0 / rng.uniform(1000, 2000, len(x)), H, True)
     unknown_a = rng.random(len(x)) > 0.1
     base = np.where(unknown_a[:n], rng.uniform(0, 1e-9, n), 1.0)
     diag = op.assemble_diagonal(off, c, 1.0, base, unknown_a[:n])
@@ -84,13 +84,13 @@ def test_two_level_preconditioner_against_its_definition(system):
     symmetric positive definite; the corrected start has Z^T r = 0."""
     x, n, off, idx, c, diag, unknown_a = system
     xo = x[:n]
-    off_o, idx_o, _ = build_neighbours(np.ascontiguousarray(xo), 2 * H, n)
-    c_o = op.laplacian_weights(off_o, idx_o, xo, np.full(n, DX ** 3), np.ones(n), H, True)
+    off_o, idx_o, r_o = build_neighbours(np.ascontiguousarray(xo), 2 * H, n)
+    c_o = op.laplacian_weights(off_o, idx_o, r_o, np.full(n, DX ** 3), np.ones(n), H, True)
     unknown = unknown_a[:n]
     diag_o = op.assemble_diagonal(off_o, c_o, 1.0, np.where(unknown, 1e-9, 1.0), unknown)
     sys_ = csr.compact(off_o, idx_o, c_o, 1.0, unknown)
     dist = one_rank(xo)
-    m = pc.preconditioner("two-level", dist, sys_, diag_o, unknown, xo, DX, 2 * H)
+    m = pc.preconditioner("two-level", dist, (off_o, idx_o, c_o, 1.0), diag_o, unknown, xo, DX, 2 * H)
     assert m.deflate
     agg, cell_ijk, number, shape, cell = pc.aggregates(xo, unknown, dist, DX)
     nc = len(cell_ijk)
@@ -99,12 +99,12 @@ def test_two_level_preconditioner_against_its_definition(system):
     z = np.zeros((n, nc))
     z[np.flatnonzero(unknown), agg[unknown]] = 1.0
     reach = int(np.ceil(2 * H / cell * (1 + 1e-9)))
-    az, e, dropped = pc.coarse_rows(*sys_, diag_o, agg, cell_ijk, reach)
     neighbour = pc.neighbour_table(cell_ijk, number, shape, reach)
+    (az_off, az_col, az_val), e, dropped = pc.coarse_rows(off_o, idx_o, c_o, 1.0, diag_o, agg, cell_ijk,
+                                                          neighbour, reach)
     e = pc.coarse_operator(e, neighbour).toarray()
     assert dropped == 0
     assert np.allclose(e, z.T @ a @ z, rtol=1e-12, atol=1e-12 * np.abs(e).max())
-    az_off, az_col, az_val = pc.compress_rows(az, agg, neighbour)
     az_dense = np.zeros((n, nc))
     np.add.at(az_dense, (np.repeat(np.arange(n), np.diff(az_off)), az_col), az_val)
     assert np.allclose(az_dense, a @ z, rtol=1e-12, atol=1e-12 * np.abs(a).max())
@@ -136,8 +136,8 @@ def test_cg_two_level_against_direct_solve(system):
     one in fewer iterations."""
     x, n, off, idx, c, diag, unknown_a = system
     xo = np.ascontiguousarray(x[:n])
-    off_o, idx_o, _ = build_neighbours(xo, 2 * H, n)
-    c_o = op.laplacian_weights(off_o, idx_o, xo, np.full(n, DX ** 3), np.ones(n), H, True)
+    off_o, idx_o, r_o = build_neighbours(xo, 2 * H, n)
+    c_o = op.laplacian_weights(off_o, idx_o, r_o, np.full(n, DX ** 3), np.ones(n), H, True)
     unknown = xo[:, 2] < 0.65
     diag_o = op.assemble_diagonal(off_o, c_o, 1.0, np.where(unknown, 0.0, 1.0), unknown)
     sys_ = csr.compact(off_o, idx_o, c_o, 1.0, unknown)
@@ -151,7 +151,7 @@ def test_cg_two_level_against_direct_solve(system):
 
     dist = one_rank(xo)
     runs = {kind: cg(MPI.COMM_WORLD, matvec, b, rtol=1e-12, maxiter=2000,
-                     precond=pc.preconditioner(kind, dist, sys_, diag_o, unknown, xo, DX, 2 * H))
+                     precond=pc.preconditioner(kind, dist, (off_o, idx_o, c_o, 1.0), diag_o, unknown, xo, DX, 2 * H))
             for kind in pc.PRECONDITIONERS}
     for kind, res in runs.items():
         assert res.converged, kind
