@@ -114,6 +114,11 @@ def _end_search(ends: np.ndarray, x: np.ndarray, fluid: np.ndarray, wall: np.nda
     weight = np.concatenate([np.zeros(len(ends)), np.where(fluid[image_of], dx ** 3, 0.0)])
     fill = op.kernel_density(off, idx, r, weight, dx)
     row = np.repeat(np.arange(len(ends)), np.diff(off))
+    # each row in ascending index (the search gives cell order): ties in distance
+    # among the nearest particles (a lattice has many) are then broken by index, not
+    # by the search's grid
+    order = np.lexsort((idx, row))
+    row, idx, r = row[order], idx[order], r[order]
     keep = idx >= len(ends)
     row, j, d = row[keep], image_of[idx[keep] - len(ends)], r[keep]
     blocked = np.bincount(row, weights=wall[j] & (d < WALL_CLEARANCE * dx), minlength=len(ends)) > 0

@@ -7,11 +7,12 @@ For every query point ``i`` the search finds all points ``j != i`` (owned or
 ghost) with ``|x_i - x_j| < radius``. The result is stored in compressed
 sparse row (CSR) form::
 
-    js = indices[offsets[i]:offsets[i + 1]]    # neighbours of i, ascending
+    js = indices[offsets[i]:offsets[i + 1]]    # neighbours of i, in cell order
     rs = distances[offsets[i]:offsets[i + 1]]  # |x_i - x_j| for those j
 
-The neighbours of each query are sorted by ascending index ``j``. The output
-therefore depends only on the point set, not on the cell layout. There is no
+The neighbours of each query come in the order of the grid's cells (and by
+index within a cell): a function of the point set and the radius alone, so the
+same input gives the same lists, but not ascending in ``j``. There is no
 periodicity: periodic images must already be present as ghost copies with
 shifted positions.
 
@@ -21,21 +22,23 @@ Algorithm
    of cells whose edge is at least ``radius`` in every direction. If the grid
    would have more than about ``8 n + 1000`` cells, the cells are made larger.
    This keeps the memory bounded for very spread point sets.
-2. Compute the cell of every point. Counting-sort the query points by cell,
-   and separately all points by cell (a stable counting sort, numba). Keep
-   cell-ordered copies of the coordinates so that the inner loops read
-   contiguous memory.
-3. Counting pass: visit the sources cell by cell. For each source, test the
-   query points in the 27 surrounding cells (branch-free) and increment their
-   counts. A prefix sum of the counts gives ``offsets``.
-4. Fill pass: visit the sources ``j = 0 .. n-1`` in ascending order. Scan the
-   same 27 cells and append ``j`` (and the distance) to the row of every
-   query ``i != j`` within ``radius``. Because ``j`` increases, every row
-   comes out sorted with no extra sort.
+2. Compute the cell of every point. Counting-sort all points by cell (a stable
+   counting sort, numba) and keep a cell-ordered copy of the coordinates, so
+   that the inner loop reads contiguous memory.
+3. One pass over the queries ``i = 0 .. n_query-1``: test the points of the 27
+   surrounding cells and append those within ``radius`` to the row of ``i``.
+   The rows are written one after the other, and the test is branch-free
+   (every candidate is written, and the row's end moves past those that
+   pass). Before: a counting pass and a fill pass that visited the sources in
+   ascending ``j`` to get sorted rows: 84 ms against 51 ms on a late slump
+   spread (56,029 points, 1.8 million pairs, one core), the fill's scattered
+   writes most of it.
 
 An optional ``skip`` flag per point leaves out the pairs of two flagged
-points in both passes (the solver flags its walls: a wall needs only its
-fluid neighbours).
+points (the solver flags its walls: a wall needs only its fluid neighbours).
+The sort key is ``2 cell + skip``, so a cell's unskipped points come before
+its skipped ones and a skipped query scans only the unskipped part of each
+cell.
 
 The pair test is ``d2 < radius**2`` with
 ``d2 = dx*dx + dy*dy + dz*dz`` and ``d = x_i - x_j``, evaluated in that
@@ -122,117 +125,78 @@ def _counting_sort(cell_of, n_items, n_cells):
     return cell_start, order
 
 
-@njit(cache=True, fastmath=False)
-def _count_pass(xsrc, xs, r2, ncx, ncy, ncz, span, src_start, cell_start,
-                counts):
-    """Add the number of sources within ``sqrt(r2)`` to each query.
-
-    Points are sorted by the key ``2 cell + skip``: the unskipped points of a
-    cell come before its skipped ones. The sources are visited key by key
-    (``xsrc`` holds all points in that order, and ``src_start`` gives the key
-    boundaries), so memory is read locally. Counting does not depend on the
-    order. ``counts`` is indexed by the sorted query position ``k``. The test
-    is branch-free. An unskipped source tests every query of the 27
-    surrounding cells, a skipped one only their unskipped queries, so a pair
-    of two skipped points is never counted. Every unskipped query also counts
-    itself (distance 0); the caller removes that self count.
-    """
-    for key in range(2 * ncx * ncy * ncz):
-        m0 = src_start[key]
-        m1 = src_start[key + 1]
-        if m0 == m1:
-            continue
-        skipped = key & 1
-        cell_id = key >> 1
-        c0 = cell_id % ncz
-        b0 = (cell_id // ncz) % ncy
-        a0 = cell_id // (ncz * ncy)
-        alo = max(a0 - span, 0)
-        ahi = min(a0 + span, ncx - 1)
-        blo = max(b0 - span, 0)
-        bhi = min(b0 + span, ncy - 1)
-        clo = max(c0 - span, 0)
-        chi = min(c0 + span, ncz - 1)
-        for m in range(m0, m1):
-            xj0 = xsrc[m, 0]
-            xj1 = xsrc[m, 1]
-            xj2 = xsrc[m, 2]
-            for a in range(alo, ahi + 1):
-                for b in range(blo, bhi + 1):
-                    base = (a * ncy + b) * ncz
-                    if skipped:
-                        for c in range(clo, chi + 1):
-                            # the unskipped queries of cell (a, b, c)
-                            _count_range(xs, xj0, xj1, xj2, r2,
-                                         cell_start[2 * (base + c)],
-                                         cell_start[2 * (base + c) + 1], counts)
-                    else:
-                        # cells (a, b, clo..chi) are contiguous in sorted order
-                        _count_range(xs, xj0, xj1, xj2, r2, cell_start[2 * (base + clo)],
-                                     cell_start[2 * (base + chi + 1)], counts)
-
-
 @njit(cache=True, fastmath=False, inline="always")
-def _count_range(xs, xj0, xj1, xj2, r2, k0, k1, counts):
-    for k in range(k0, k1):
-        d0 = xs[k, 0] - xj0
-        d1 = xs[k, 1] - xj1
-        d2 = xs[k, 2] - xj2
-        s = d0 * d0 + d1 * d1 + d2 * d2
-        counts[k] += s < r2
-
-
-@njit(cache=True, fastmath=False, inline="always")
-def _fill_range(xs, xj0, xj1, xj2, r2, k0, k1, j, order, cursor, indices, distances):
-    for k in range(k0, k1):
+def _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2, m0, m1, indices, sq, pos):
+    """Append the sources ``m0..m1-1`` within ``sqrt(r2)`` of query ``i`` (not ``i``
+    itself) at ``pos``; returns the new end. Branch-free: every source is written, the
+    end moves past the ones that pass."""
+    for m in range(m0, m1):
         # d = x_i - x_j, summed in the same order as the brute-force reference
-        d0 = xs[k, 0] - xj0
-        d1 = xs[k, 1] - xj1
-        d2 = xs[k, 2] - xj2
+        d0 = xi0 - xsrc[m, 0]
+        d1 = xi1 - xsrc[m, 1]
+        d2 = xi2 - xsrc[m, 2]
         s = d0 * d0 + d1 * d1 + d2 * d2
-        if s < r2 and order[k] != j:
-            pos = cursor[k]
-            indices[pos] = j
-            distances[pos] = math.sqrt(s)
-            cursor[k] = pos + 1
+        j = src_order[m]
+        indices[pos] = j
+        sq[pos] = s
+        pos += (s < r2) & (j != i)
+    return pos
 
 
 @njit(cache=True, fastmath=False)
-def _fill_pass(x, xs, r2, cc, ncx, ncy, ncz, span, cell_start, order,
-               cursor, indices, distances, skip):
-    """Store every pair. The sources are visited in ascending ``j``.
-
-    ``cursor[k]`` holds the next free slot in the row of query ``order[k]``.
-    Because ``j`` increases through the loop, every row is filled in
-    ascending neighbour index. A skipped source scans only the unskipped
-    queries, as in :func:`_count_pass`.
-    """
-    n = x.shape[0]
-    for j in range(n):
-        xj0 = x[j, 0]
-        xj1 = x[j, 1]
-        xj2 = x[j, 2]
-        a0 = cc[j, 0]
-        b0 = cc[j, 1]
-        c0 = cc[j, 2]
+def _gather_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc,
+                 skip, capacity):
+    """Every row, query by query in ascending ``i``: the sources of the surrounding
+    cells, in key order. An unskipped query scans the whole of cells
+    (a, b, clo..chi), which are contiguous in key order; a skipped one only each
+    cell's unskipped part. The output grows by doubling whenever a query's candidates
+    might not fit. Returns ``(offsets, indices, squared distances)``."""
+    offsets = np.zeros(n_query + 1, dtype=np.int64)
+    indices = np.empty(capacity, dtype=np.int64)
+    sq = np.empty(capacity, dtype=np.float64)
+    pos = 0
+    for i in range(n_query):
+        a0 = cc[i, 0]
+        b0 = cc[i, 1]
+        c0 = cc[i, 2]
         alo = max(a0 - span, 0)
         ahi = min(a0 + span, ncx - 1)
         blo = max(b0 - span, 0)
         bhi = min(b0 + span, ncy - 1)
         clo = max(c0 - span, 0)
         chi = min(c0 + span, ncz - 1)
+        # the candidates of this query, at most
+        most = 0
         for a in range(alo, ahi + 1):
             for b in range(blo, bhi + 1):
                 base = (a * ncy + b) * ncz
-                if skip[j]:
+                most += src_start[2 * (base + chi + 1)] - src_start[2 * (base + clo)]
+        if pos + most > len(indices):
+            grown = max(2 * len(indices), pos + most)
+            more_i = np.empty(grown, dtype=np.int64)
+            more_s = np.empty(grown, dtype=np.float64)
+            more_i[:pos] = indices[:pos]
+            more_s[:pos] = sq[:pos]
+            indices = more_i
+            sq = more_s
+        xi0 = x[i, 0]
+        xi1 = x[i, 1]
+        xi2 = x[i, 2]
+        for a in range(alo, ahi + 1):
+            for b in range(blo, bhi + 1):
+                base = (a * ncy + b) * ncz
+                if skip[i]:
                     for c in range(clo, chi + 1):
-                        _fill_range(xs, xj0, xj1, xj2, r2, cell_start[2 * (base + c)],
-                                    cell_start[2 * (base + c) + 1], j, order, cursor,
-                                    indices, distances)
+                        # the unskipped sources of cell (a, b, c)
+                        pos = _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2,
+                                          src_start[2 * (base + c)],
+                                          src_start[2 * (base + c) + 1], indices, sq, pos)
                 else:
-                    _fill_range(xs, xj0, xj1, xj2, r2, cell_start[2 * (base + clo)],
-                                cell_start[2 * (base + chi + 1)], j, order, cursor,
-                                indices, distances)
+                    pos = _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2,
+                                      src_start[2 * (base + clo)],
+                                      src_start[2 * (base + chi + 1)], indices, sq, pos)
+        offsets[i + 1] = pos
+    return offsets, indices, sq
 
 
 @njit(cache=True, fastmath=False)
@@ -260,39 +224,17 @@ def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
     key = np.empty(n, dtype=np.int64)
     for p in range(n):
         key[p] = 2 * ((cc[p, 0] * ncy + cc[p, 1]) * ncz + cc[p, 2]) + skip[p]
-    # queries sorted by key (the targets of both passes)
-    cell_start, order = _counting_sort(key, n_query, 2 * n_cells)
-    xs = _gather_rows(x, order)
-    # all points sorted by key (the sources of the counting pass)
     src_start, src_order = _counting_sort(key, n, 2 * n_cells)
     xsrc = _gather_rows(x, src_order)
-
     r2 = radius * radius
-    cursor = np.zeros(n_query, dtype=np.int64)
-    _count_pass(xsrc, xs, r2, ncx, ncy, ncz, span, src_start, cell_start,
-                cursor)
-
-    offsets = np.empty(n_query + 1, dtype=np.int64)
-    offsets[0] = 0
-    counts = np.empty(n_query, dtype=np.int64)
-    # remove the self pair (d2 = 0 passes the test unless r2 underflowed, or
-    # the point is skipped)
-    self_count = 1 if r2 > 0.0 else 0
-    for k in range(n_query):
-        counts[order[k]] = cursor[k] - (0 if skip[order[k]] else self_count)
-    for i in range(n_query):
-        offsets[i + 1] = offsets[i] + counts[i]
+    # about 40 neighbours a point in the solver's lists (fewer for walls)
+    offsets, indices, sq = _gather_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start,
+                                        src_order, xsrc, skip, 48 * n_query + 1024)
     total = offsets[n_query]
-    indices = np.empty(total, dtype=np.int64)
-    distances = np.empty(total, dtype=np.float64)
-    for k in range(n_query):
-        cursor[k] = offsets[order[k]]
-    _fill_pass(x, xs, r2, cc, ncx, ncy, ncz, span, cell_start, order,
-               cursor, indices, distances, skip)
-    for k in range(n_query):
-        if cursor[k] != offsets[order[k] + 1]:
-            raise RuntimeError("neighbour count and fill passes disagree")
-    return offsets, indices, distances
+    for k in range(total):
+        sq[k] = math.sqrt(sq[k])
+    # views: the pages past ``total`` were written at most once, for the last query
+    return offsets, indices[:total], sq[:total]
 
 
 # ---------------------------------------------------------------------------
@@ -396,8 +338,8 @@ def build_neighbours(x, radius, n_query, skip=None):
         of pairs.
     indices : ndarray of int64, shape (offsets[-1],)
         Neighbour indices into ``x``. Row ``i`` is
-        ``indices[offsets[i]:offsets[i+1]]``. It is sorted ascending and
-        never contains ``i`` itself.
+        ``indices[offsets[i]:offsets[i+1]]``, in cell order (module
+        docstring); it never contains ``i`` itself.
     distances : ndarray of float64, shape (offsets[-1],)
         ``|x_i - x_j|`` for each stored pair.
 
@@ -411,8 +353,8 @@ def build_neighbours(x, radius, n_query, skip=None):
 
     Notes
     -----
-    Cell-linked list with cells of edge >= ``radius``, counting sort, and two
-    numba passes (count, fill) over the 27 neighbouring cells. The expected
+    Cell-linked list with cells of edge >= ``radius``, counting sort, and one
+    numba pass over the 27 neighbouring cells of each query. The expected
     cost is O(n * neighbours). See the module docstring for details.
 
     The grid is dense over the bounding box, with at most about

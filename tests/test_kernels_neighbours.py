@@ -93,8 +93,16 @@ def test_lattice_partition_of_unity(dx):
 # ---------------------------------------------------------------------------
 
 
+def _ascending(off, idx, dist):
+    """The lists with each row sorted by neighbour index (the search gives them in
+    cell order, the brute force ascending)."""
+    row = np.repeat(np.arange(len(off) - 1), np.diff(off))
+    order = np.lexsort((idx, row))
+    return off, idx[order], dist[order]
+
+
 def _assert_same(x, radius, n_query):
-    off, idx, dist = build_neighbours(x, radius, n_query)
+    off, idx, dist = _ascending(*build_neighbours(x, radius, n_query))
     off_b, idx_b, dist_b = pairs_brute_force(x, radius, n_query)
     assert off.dtype == np.int64 and idx.dtype == np.int64
     assert dist.dtype == np.float64
@@ -102,7 +110,7 @@ def _assert_same(x, radius, n_query):
     np.testing.assert_array_equal(off, off_b)
     np.testing.assert_array_equal(idx, idx_b)
     np.testing.assert_allclose(dist, dist_b, rtol=0.0, atol=1e-12)
-    # structural properties
+    # structural properties: no pair twice, never i itself
     assert off[0] == 0 and idx.shape == dist.shape == (off[-1],)
     for i in range(n_query):
         row = idx[off[i]:off[i + 1]]
@@ -137,14 +145,15 @@ def test_skipped_pairs_are_left_out(n_query):
     radius = _radius_for(3000, 40)
     off, idx, dist = build_neighbours(x, radius, n_query, skip=skip)
     off_b, idx_b, dist_b = pairs_brute_force(x, radius, n_query, skip=skip)
+    _, idx_s, dist_s = _ascending(off, idx, dist)
     np.testing.assert_array_equal(off, off_b)
-    np.testing.assert_array_equal(idx, idx_b)
-    np.testing.assert_allclose(dist, dist_b, rtol=0.0, atol=1e-12)
-    off_f, idx_f, dist_f = build_neighbours(x, radius, n_query)
+    np.testing.assert_array_equal(idx_s, idx_b)
+    np.testing.assert_allclose(dist_s, dist_b, rtol=0.0, atol=1e-12)
+    off_f, idx_f, dist_f = _ascending(*build_neighbours(x, radius, n_query))
     row = np.repeat(np.arange(n_query), np.diff(off_f))
     keep = ~(skip[row] & skip[idx_f])
-    np.testing.assert_array_equal(idx, idx_f[keep])
-    np.testing.assert_array_equal(dist, dist_f[keep])
+    np.testing.assert_array_equal(idx_s, idx_f[keep])
+    np.testing.assert_array_equal(dist_s, dist_f[keep])
     assert 0 < keep.sum() < len(keep) and off[-1] == keep.sum()
     with pytest.raises(ValueError, match="skip must be a bool array"):
         build_neighbours(x, radius, n_query, skip=skip[:-1])
@@ -281,8 +290,8 @@ def test_finer_cells_match_brute_force(subdiv):
     radius = _radius_for(2000, 40)
     xmin, cell, (ncx, ncy, ncz), span = nb._grid(x, radius, subdiv)
     assert span == subdiv and span * cell >= radius
-    got = nb._neighbours_kernel(x, 1500, radius, xmin, cell, ncx, ncy, ncz,
-                                span, np.zeros(len(x), np.bool_))
+    got = _ascending(*nb._neighbours_kernel(x, 1500, radius, xmin, cell, ncx, ncy, ncz,
+                                            span, np.zeros(len(x), np.bool_)))
     ref = pairs_brute_force(x, radius, 1500)
     np.testing.assert_array_equal(got[0], ref[0])
     np.testing.assert_array_equal(got[1], ref[1])
