@@ -124,7 +124,21 @@ class Distributor:
     def norm(self, a: np.ndarray) -> float:
         return reduce.global_norm(self.comm, a)
 
-    def cg(self, matvec, b, **kwargs) -> CGResult:
-        """:func:`decomposition.cg.cg` with this distributor's halo as the refresh."""
-        refresh = self.refresh if self.halo is not None and self.halo.n_ghosts + self.halo.n_sent > 0 else None
+    def cg(self, matvec, b, subset=None, **kwargs) -> CGResult:
+        """:func:`decomposition.cg.cg` with this distributor's halo as the refresh.
+        ``subset`` (bool, over the owned entries followed by the ghosts of the halo)
+        solves over some of the particles: the vectors then hold the subset's owned
+        entries, in order, and ``matvec`` gets them followed by the subset's ghosts."""
+        if self.halo is None or self.halo.n_ghosts + self.halo.n_sent == 0:
+            return cg(self.comm, matvec, b, refresh=None, **kwargs)
+        if subset is None:
+            return cg(self.comm, matvec, b, refresh=self.refresh, **kwargs)
+        n = len(subset) - self.halo.n_ghosts
+        rows, ghosts = np.flatnonzero(subset[:n]), np.flatnonzero(subset[n:])
+
+        def refresh(v):
+            full = np.zeros((n,) + v.shape[1:])
+            full[rows] = v
+            return self.refresh(full)[ghosts]
+
         return cg(self.comm, matvec, b, refresh=refresh, **kwargs)

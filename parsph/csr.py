@@ -8,8 +8,10 @@ symmetric expressions of the pair). It is stored as its upper half: row i holds 
 couplings to the columns j > i, owned or ghost (the ghosts come after the owned
 particles); the matvec adds each owned-owned coupling to both rows, and a coupling to a
 ghost to the owned row alone (the ghost's row is its owner's). With the scale folded in,
-32-bit column indices and the known columns dropped, a matvec reads about 6 bytes per
-coupling and tests nothing: 2.6 ms against 15.6 ms for ``masked_matvec`` on the slump's
+32-bit column indices and the known rows and columns dropped (the vectors of a solve
+hold only its unknowns: a slump's walls are half of the particles of a step, and every
+one is known in the viscous solve), a matvec reads about 6 bytes per coupling and tests
+nothing: 2.6 ms against 15.6 ms for ``masked_matvec`` on the slump's
 pressure system (2.6 million couplings, one core).
 """
 from __future__ import annotations
@@ -18,32 +20,49 @@ import numpy as np
 from numba import njit
 
 
+def numbering(unknown_a, n):
+    """The index of every unknown among the unknowns, owned rows first, then the
+    ghosts' (-1 for a known row), for ``unknown_a`` over the ``n`` owned particles
+    followed by the ghosts: the vectors of a solve hold only the unknowns."""
+    number = np.full(len(unknown_a), -1, np.int64)
+    owned = np.flatnonzero(unknown_a[:n])
+    number[owned] = np.arange(len(owned))
+    ghosts = n + np.flatnonzero(unknown_a[n:])
+    number[ghosts] = len(owned) + np.arange(len(ghosts))
+    return number
+
+
 @njit(cache=True)
-def compact(offsets, indices, weights, scale, unknown):
-    """(offsets, columns int32, scale * weights) of the couplings of the unknown rows i
-    to the unknown columns j > i; a known row is empty."""
+def compact(offsets, indices, weights, scale, number):
+    """(offsets, columns int32, scale * weights) of the couplings of the unknown rows
+    to the unknown columns after them, in the numbering ``number`` of the unknowns
+    (:func:`numbering`; -1 for a known particle): one row for each owned unknown, in
+    order."""
     n = len(offsets) - 1
+    rows = 0
     count = 0
     for i in range(n):
-        if unknown[i]:
+        row = number[i]
+        if row >= 0:
+            rows += 1
             for k in range(offsets[i], offsets[i + 1]):
-                j = indices[k]
-                if j > i and unknown[j]:
-                    count += 1
-    out_off = np.zeros(n + 1, np.int64)
-    out_idx = np.empty(count, np.int32)
-    out_w = np.empty(count)
+                count += number[indices[k]] > row
+    out_off = np.zeros(rows + 1, np.int64)
+    # branch-free (the neighbours of a row come in cell order, so "after" is a coin
+    # toss): every coupling is written, the end moves past those kept; one slot spare
+    out_idx = np.empty(count + 1, np.int32)
+    out_w = np.empty(count + 1)
     m = 0
     for i in range(n):
-        if unknown[i]:
+        row = number[i]
+        if row >= 0:
             for k in range(offsets[i], offsets[i + 1]):
-                j = indices[k]
-                if j > i and unknown[j]:
-                    out_idx[m] = j
-                    out_w[m] = scale * weights[k]
-                    m += 1
-        out_off[i + 1] = m
-    return out_off, out_idx, out_w
+                col = number[indices[k]]
+                out_idx[m] = col
+                out_w[m] = scale * weights[k]
+                m += col > row
+            out_off[row + 1] = m
+    return out_off, out_idx[:count], out_w[:count]
 
 
 @njit(cache=True)

@@ -422,23 +422,28 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
     rhs = mass[:, None] * ps["v"]
     rhs[unknown] += dt * mass[unknown, None] * accel[unknown]
     rhs += op.known_coupling(off, idx, c, dt, unknown_a, v_a)
-    out = np.empty((n, 3))
-    system = csr.compact(off, idx, c, dt, unknown_a)
+    # the solve holds the unknowns alone; a known row keeps its velocity
+    rows = np.flatnonzero(unknown)
+    system = csr.compact(off, idx, c, dt, csr.numbering(unknown_a, n))
+    diag_u = diag[rows]
+    out = np.empty((len(rows), 3))
 
     def matvec(u_all):
-        csr.matvec3(*system, diag, u_all, out)
+        csr.matvec3(*system, diag_u, u_all, out)
         return out.copy()
 
     precond = preconditioner(ph.preconditioner, dist, (off, idx, c, dt), diag, unknown_a, ps["x"], ph.dx,
                              2.0 * ph.h, k=3)
     tm.lap("viscous_assembly")
-    res = dist.cg(matvec, rhs, precond=precond, x0=x0,
+    res = dist.cg(matvec, rhs[rows], subset=unknown_a, precond=precond, x0=x0[rows],
                   rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
     tm.lap("viscous_solve")
     tm.add_cg("viscous", res)
     if not res.converged:
         raise CGFailure("viscous", res.iterations, res.residual)
-    return res.x, res
+    v = ps["v"].copy()
+    v[rows] = res.x
+    return v, res
 
 
 def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm):
@@ -463,7 +468,6 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
     robin = free & (w_surf > 0) & (gc_norm * ph.h > 0.5 * FREE_SURFACE_GRADIENT)
     closed = dist.count(int(free.sum())) == 0
     source = op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt)
-    out = np.empty(n)
 
     def solve(unknown, x0):
         unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])
@@ -477,23 +481,28 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
             # make the right-hand side orthogonal to it (Neumann problem)
             rhs = np.where(unknown, rhs - dist.sum(rhs[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
 
-        system = csr.compact(off, idx, c, 1.0, unknown_a)
+        # the solve holds the unknowns alone; a known row has p = 0
+        rows = np.flatnonzero(unknown)
+        system = csr.compact(off, idx, c, 1.0, csr.numbering(unknown_a, n))
+        diag_u = diag[rows]
+        out = np.empty(len(rows))
 
         def matvec(p_all):
-            csr.matvec(*system, diag, p_all, out)
+            csr.matvec(*system, diag_u, p_all, out)
             return out.copy()
 
         # a closed domain's E is singular (the constant): Jacobi
         precond = preconditioner("jacobi" if closed else ph.preconditioner, dist, (off, idx, c, 1.0), diag,
                                  unknown_a, ps["x"], ph.dx, 2.0 * ph.h)
         tm.lap("pressure_assembly")
-        res = dist.cg(matvec, rhs, precond=precond, x0=np.where(unknown, x0, 0.0),
+        res = dist.cg(matvec, rhs[rows], subset=unknown_a, precond=precond, x0=x0[rows],
                       rtol=ph.pressure_rtol, maxiter=ph.cg_maxiter)
         tm.lap("pressure_solve")
         tm.add_cg("pressure", res)
         if not res.converged:
             raise CGFailure("pressure", res.iterations, res.residual)
-        p = res.x
+        p = np.zeros(n)
+        p[rows] = res.x
         if closed:
             p = np.where(unknown, p - dist.sum(p[unknown].sum()) / dist.count(int(unknown.sum())), 0.0)
         return p, res

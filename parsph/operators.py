@@ -156,22 +156,35 @@ def velocity_gradient(offsets, indices, x, v, vol, corr, h, is_wall, normal, dep
     moves with the fluid, so it neither shears it nor enters its gradient)."""
     n = len(offsets) - 1
     out = np.zeros((n, 3, 3))
+    t = np.empty((3, 3))
     for i in range(n):
+        # T = sum_j V_j F_ij (v_j - v_i) (x) r_ij, then G = T L^T: L_i is the same for
+        # every j of i
+        t00 = t01 = t02 = t10 = t11 = t12 = t20 = t21 = t22 = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             d0, d1, d2, r = separation(x, i, j)
             f = vol[j] * f_wendland(r, h)
-            g0 = corr[i, 0, 0] * d0 + corr[i, 0, 1] * d1 + corr[i, 0, 2] * d2
-            g1 = corr[i, 1, 0] * d0 + corr[i, 1, 1] * d1 + corr[i, 1, 2] * d2
-            g2 = corr[i, 2, 0] * d0 + corr[i, 2, 1] * d1 + corr[i, 2, 2] * d2
-            scale = 1.0
             if is_wall[j] and not is_wall[i]:
-                scale = 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
-            for a in range(3):
-                dv = (v[j, a] - v[i, a]) * f * scale
-                out[i, a, 0] += dv * g0
-                out[i, a, 1] += dv * g1
-                out[i, a, 2] += dv * g2
+                f *= 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
+            dv0 = (v[j, 0] - v[i, 0]) * f
+            dv1 = (v[j, 1] - v[i, 1]) * f
+            dv2 = (v[j, 2] - v[i, 2]) * f
+            t00 += dv0 * d0
+            t01 += dv0 * d1
+            t02 += dv0 * d2
+            t10 += dv1 * d0
+            t11 += dv1 * d1
+            t12 += dv1 * d2
+            t20 += dv2 * d0
+            t21 += dv2 * d1
+            t22 += dv2 * d2
+        t[0, 0], t[0, 1], t[0, 2] = t00, t01, t02
+        t[1, 0], t[1, 1], t[1, 2] = t10, t11, t12
+        t[2, 0], t[2, 1], t[2, 2] = t20, t21, t22
+        for a in range(3):
+            for b in range(3):
+                out[i, a, b] = t[a, 0] * corr[i, b, 0] + t[a, 1] * corr[i, b, 1] + t[a, 2] * corr[i, b, 2]
     return out
 
 

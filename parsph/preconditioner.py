@@ -205,19 +205,21 @@ def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
     """The inverse preconditioner for :func:`decomposition.cg.cg` of the system of
     :mod:`parsph.csr` given by its full neighbour lists and pair weights,
     ``lists = (offsets, indices, c, scale)`` (a_ij = scale c_ij), the diagonal
-    ``diag`` and the unknowns ``unknown_a`` (owned + ghosts): an array (Jacobi) or a
-    :class:`TwoLevel` (module docstring). ``x`` are the owned positions, ``reach_m`` the
-    longest coupling (the kernel support), ``k`` the trailing size of the unknown vectors
-    (None: 1-D). Not for a singular system (a closed domain, whose pressure is fixed only
-    up to a constant): E is singular too."""
-    dinv = 1.0 / diag
+    ``diag`` of the owned rows and the unknowns ``unknown_a`` (owned + ghosts): an array
+    (Jacobi) or a :class:`TwoLevel` (module docstring), for vectors that hold the owned
+    unknowns alone (:func:`parsph.csr.numbering`). ``x`` are the owned positions,
+    ``reach_m`` the longest coupling (the kernel support), ``k`` the trailing size of the
+    unknown vectors (None: 1-D). Not for a singular system (a closed domain, whose
+    pressure is fixed only up to a constant): E is singular too."""
+    n = len(diag)
+    unknown = unknown_a[:n]
+    rows = np.flatnonzero(unknown)
+    dinv = 1.0 / diag[rows]
     jacobi = dinv if k is None else dinv[:, None]
     if kind == "jacobi":
         return jacobi
     if kind != "two-level":
         raise ValueError(f"unknown preconditioner {kind!r} (known: {', '.join(PRECONDITIONERS)})")
-    n = len(diag)
-    unknown = unknown_a[:n]
     agg, cell_ijk, number, shape, cell = aggregates(x, unknown, dist, dx)
     nc = len(cell_ijk)
     if nc == 0:
@@ -232,7 +234,10 @@ def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
     lu = scipy.sparse.linalg.splu(e, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                   options={"SymmetricMode": True})
     deflate = dist.count(dropped) == 0
-    return TwoLevel(dist, dinv, agg, nc, lu, az, deflate)
+    # the known rows of AZ are empty: its rows of the unknowns alone
+    az_off, az_col, az_val = az
+    az = (np.concatenate(([0], az_off[rows + 1])), az_col, az_val)
+    return TwoLevel(dist, dinv, agg[rows], nc, lu, az, deflate)
 
 
 class TwoLevel:

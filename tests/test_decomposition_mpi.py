@@ -47,6 +47,6 @@ def test_cg_same_on_every_rank_count(tmp_path, spec, scenario):
     for nprocs, r in results.items():
         assert np.array_equal(r["ids"], one["ids"])
         assert tuple(r["iterations"]) == tuple(one["iterations"]), (nprocs, r["iterations"], one["iterations"])
-        for k in ("x1", "x3"):
+        for k in ("x1", "x3", "xs"):
             err = np.abs(r[k] - one[k]).max() / np.abs(one[k]).max()
             assert err < 1e-9, (nprocs, k, err)

@@ -59,17 +59,21 @@ def dense(off, idx, c, diag, unknown_a, n):
 def test_symmetric_csr_matvec_equals_masked_matvec(system, scale):
     x, n, off, idx, c, diag, unknown_a = system
     rng = np.random.default_rng(0)
-    sys_ = csr.compact(off, idx, c, scale, unknown_a)
+    sys_ = csr.compact(off, idx, c, scale, csr.numbering(unknown_a, n))
     # the upper half: a third to a half of the couplings (those to ghosts stay whole)
     assert 0.3 * len(idx) < len(sys_[1]) < 0.6 * len(idx)
+    # over the unknowns alone: owned, then ghosts
+    unknown = unknown_a[:n]
+    assert len(sys_[0]) == unknown.sum() + 1 and sys_[1].max() < unknown_a.sum()
     u3 = rng.normal(size=(len(x), 3))
     want3 = np.empty((n, 3))
     op.masked_matvec(off, idx, c, scale, diag, unknown_a, u3, want3)
-    got3 = np.empty((n, 3))
-    csr.matvec3(*sys_, diag, u3, got3)
+    want3 = want3[unknown]
+    got3 = np.empty((unknown.sum(), 3))
+    csr.matvec3(*sys_, diag[unknown], u3[unknown_a], got3)
     assert np.allclose(got3, want3, rtol=1e-13, atol=1e-13 * np.abs(want3).max())
-    got1 = np.empty(n)
-    csr.matvec(*sys_, diag, u3[:, 1].copy(), got1)
+    got1 = np.empty(unknown.sum())
+    csr.matvec(*sys_, diag[unknown], u3[unknown_a, 1].copy(), got1)
     assert np.allclose(got1, want3[:, 1], rtol=1e-13, atol=1e-13 * np.abs(want3).max())
 
 
@@ -88,7 +92,6 @@ def test_two_level_preconditioner_against_its_definition(system):
     c_o = op.laplacian_weights(off_o, idx_o, r_o, np.full(n, DX ** 3), np.ones(n), H, True)
     unknown = unknown_a[:n]
     diag_o = op.assemble_diagonal(off_o, c_o, 1.0, np.where(unknown, 1e-9, 1.0), unknown)
-    sys_ = csr.compact(off_o, idx_o, c_o, 1.0, unknown)
     dist = one_rank(xo)
     m = pc.preconditioner("two-level", dist, (off_o, idx_o, c_o, 1.0), diag_o, unknown, xo, DX, 2 * H)
     assert m.deflate
@@ -108,23 +111,26 @@ def test_two_level_preconditioner_against_its_definition(system):
     az_dense = np.zeros((n, nc))
     np.add.at(az_dense, (np.repeat(np.arange(n), np.diff(az_off)), az_col), az_val)
     assert np.allclose(az_dense, a @ z, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+    # the preconditioner acts on the unknowns alone (a known row has no couplings)
+    a, z, xo = a[np.ix_(unknown, unknown)], z[unknown], xo[unknown]
+    nu = int(unknown.sum())
     q = z @ np.linalg.solve(e, z.T)
-    dinv = np.diag(1.0 / diag_o)
-    minv = np.stack([m(col) for col in np.eye(n)], axis=1)
-    want = (np.eye(n) - q @ a) @ dinv + q
+    dinv = np.diag(1.0 / diag_o[unknown])
+    minv = np.stack([m(col) for col in np.eye(nu)], axis=1)
+    want = (np.eye(nu) - q @ a) @ dinv + q
     assert np.allclose(minv, want, rtol=1e-9, atol=1e-10 * np.abs(want).max())
-    r = np.random.default_rng(1).normal(size=n)
+    r = np.random.default_rng(1).normal(size=nu)
     zf, rr, rz = m.fused(r)
     assert np.allclose(zf, minv @ r) and np.isclose(rr, r @ r) and np.isclose(rz, r @ (minv @ r))
     # the additive form
     m.deflate = False
-    additive = np.stack([m(col) for col in np.eye(n)], axis=1)
+    additive = np.stack([m(col) for col in np.eye(nu)], axis=1)
     assert np.allclose(additive, dinv + q, rtol=1e-9, atol=1e-10 * np.abs(additive).max())
     assert np.linalg.eigvalsh(0.5 * (additive + additive.T)).min() > 0
     # the start: x + Q r, with its residual
     m.deflate = True
-    b = np.where(unknown, r, 0.0)
-    x0 = np.where(unknown, np.cos(xo[:, 0]), 0.0)
+    b = r
+    x0 = np.cos(xo[:, 0])
     xs, rs = m.start(x0.copy(), b - a @ x0)
     assert np.allclose(xs, x0 + q @ (b - a @ x0)) and np.allclose(rs, b - a @ xs)
     assert np.abs(z.T @ rs).max() < 1e-10 * np.abs(b).max()
@@ -140,17 +146,20 @@ def test_cg_two_level_against_direct_solve(system):
     c_o = op.laplacian_weights(off_o, idx_o, r_o, np.full(n, DX ** 3), np.ones(n), H, True)
     unknown = xo[:, 2] < 0.65
     diag_o = op.assemble_diagonal(off_o, c_o, 1.0, np.where(unknown, 0.0, 1.0), unknown)
-    sys_ = csr.compact(off_o, idx_o, c_o, 1.0, unknown)
+    sys_ = csr.compact(off_o, idx_o, c_o, 1.0, csr.numbering(unknown, n))
     b = np.where(unknown, np.sin(7 * xo[:, 0]) + xo[:, 1], 0.0)
     exact = scipy.sparse.linalg.spsolve(scipy.sparse.csr_matrix(dense(off_o, idx_o, c_o, diag_o, unknown, n)), b)
-    out = np.empty(n)
+    # the solve holds the unknowns alone; the known rows' p = 0
+    assert np.all(exact[~unknown] == 0) and unknown.sum() < 0.9 * n
+    exact = exact[unknown]
+    out = np.empty(unknown.sum())
 
     def matvec(v):
-        csr.matvec(*sys_, diag_o, v, out)
+        csr.matvec(*sys_, diag_o[unknown], v, out)
         return out.copy()
 
     dist = one_rank(xo)
-    runs = {kind: cg(MPI.COMM_WORLD, matvec, b, rtol=1e-12, maxiter=2000,
+    runs = {kind: cg(MPI.COMM_WORLD, matvec, b[unknown], rtol=1e-12, maxiter=2000,
                      precond=pc.preconditioner(kind, dist, (off_o, idx_o, c_o, 1.0), diag_o, unknown, xo, DX, 2 * H))
             for kind in pc.PRECONDITIONERS}
     for kind, res in runs.items():

@@ -1,8 +1,9 @@
 """The distributed CG solves a graph-Laplacian system on scattered particles.
 
 usage: check_cg.py SEED BOXSPEC SCENARIO OUT.npz
-Checks the solution against a dense serial solve and writes iterations and the
-solution by id, so the test can compare rank counts.
+Checks the solution against a dense serial solve (also over a subset of the particles,
+the others known) and writes iterations and the solution by id, so the test can compare
+rank counts.
 """
 import sys
 
@@ -51,8 +52,23 @@ assert res1.residual <= 1e-10
 res_w = dist.cg(matvec, b[:, 0], precond=1.0 / diag, x0=res1.x, rtol=1e-10)
 assert res_w.iterations <= 1, res_w.iterations
 
+# over a subset (every fifth particle by id known, x = 0 there): the vectors hold the
+# subset's entries alone, and the refresh brings its ghosts
+free_a = np.concatenate([ps.ids, gh.ids]) % 5 != 0
+free = free_a[:n]
+w_s, diag_s = W[np.ix_(free, free_a)], diag[free]
+
+
+def matvec_s(v_all):
+    return diag_s * v_all[:len(diag_s)] - w_s @ v_all
+
+
+res_s = dist.cg(matvec_s, b[free, 0], subset=free_a, precond=1.0 / diag_s, rtol=1e-10, maxiter=2000)
+assert res_s.converged, (res_s.iterations, res_s.residual)
+sub = gather(comm, type(ps)({"id": ps.ids[free], "xs": res_s.x}))
+
 sol = gather(comm, type(ps)({"id": ps.ids, "x1": res1.x, "x3": res3.x}))
-iters = comm.allgather((res1.iterations, res3.iterations))
+iters = comm.allgather((res1.iterations, res3.iterations, res_s.iterations))
 assert len(set(iters)) == 1, f"ranks disagree on the iteration count: {iters}"
 if comm.rank == 0:
     # dense serial reference with minimum-image distances
@@ -67,7 +83,13 @@ if comm.rank == 0:
     err1 = np.abs(sol["x1"][o] - x_dense[:, 0]).max() / np.abs(x_dense[:, 0]).max()
     err3 = np.abs(sol["x3"][o] - x_dense).max() / np.abs(x_dense).max()
     assert err1 < 1e-8 and err3 < 1e-8, (err1, err3)
-    np.savez(out, ids=sol["id"][o], x1=sol["x1"][o], x3=sol["x3"][o],
+    keep = ids % 5 != 0
+    xs_dense = np.linalg.solve(A[np.ix_(keep, keep)], B[keep, 0])
+    os_ = np.argsort(sub["id"])
+    assert np.array_equal(sub["id"][os_], ids[keep])
+    errs = np.abs(sub["xs"][os_] - xs_dense).max() / np.abs(xs_dense).max()
+    assert errs < 1e-8, errs
+    np.savez(out, ids=sol["id"][o], x1=sol["x1"][o], x3=sol["x3"][o], xs=sub["xs"][os_],
              iterations=np.array(iters[0]))
     print(f"OK cg ranks={comm.size} box={spec} scenario={scenario} iterations={iters[0]} "
           f"residual={res1.residual:.2e} error_vs_dense={err1:.2e},{err3:.2e}")
