@@ -25,14 +25,17 @@ Algorithm
 2. Compute the cell of every point. Counting-sort all points by cell (a stable
    counting sort, numba) and keep a cell-ordered copy of the coordinates, so
    that the inner loop reads contiguous memory.
-3. One pass over the queries ``i = 0 .. n_query-1``: test the points of the 27
-   surrounding cells and append those within ``radius`` to the row of ``i``.
-   The rows are written one after the other, and the test is branch-free
-   (every candidate is written, and the row's end moves past those that
-   pass). Before: a counting pass and a fill pass that visited the sources in
-   ascending ``j`` to get sorted rows: 84 ms against 51 ms on a late slump
-   spread (56,029 points, 1.8 million pairs, one core), the fill's scattered
-   writes most of it.
+3. Two passes over the queries ``i = 0 .. n_query-1``, each testing the
+   points of the 27 surrounding cells: one counts the row of ``i`` (so the
+   output is allocated at its size), the other writes it. The rows are written
+   one after the other, and the test is branch-free (every candidate is
+   written, and the row's end moves past those that pass). Before: a counting
+   pass and a fill pass that visited the sources in ascending ``j`` to get
+   sorted rows, the fill's scattered writes most of it: 84 ms against 70 ms
+   on a late slump spread (56,029 points, 1.8 million pairs, one core). One
+   pass into a guessed size was 51 ms, but when the guess fell short, the
+   copy to a larger array raised the bench's peak memory by up to 600 bytes a
+   particle.
 
 An optional ``skip`` flag per point leaves out the pairs of two flagged
 points (the solver flags its walls: a wall needs only its fluid neighbours).
@@ -126,10 +129,10 @@ def _counting_sort(cell_of, n_items, n_cells):
 
 
 @njit(cache=True, fastmath=False, inline="always")
-def _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2, m0, m1, indices, sq, pos):
-    """Append the sources ``m0..m1-1`` within ``sqrt(r2)`` of query ``i`` (not ``i``
-    itself) at ``pos``; returns the new end. Branch-free: every source is written, the
-    end moves past the ones that pass."""
+def _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2, m0, m1, indices, sq, pos, write):
+    """Count the sources ``m0..m1-1`` within ``sqrt(r2)`` of query ``i`` (not ``i``
+    itself) from ``pos`` on, and with ``write`` store them there; returns the new end.
+    Branch-free: every source is written, the end moves past the ones that pass."""
     for m in range(m0, m1):
         # d = x_i - x_j, summed in the same order as the brute-force reference
         d0 = xi0 - xsrc[m, 0]
@@ -137,24 +140,24 @@ def _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2, m0, m1, indices, sq, pos)
         d2 = xi2 - xsrc[m, 2]
         s = d0 * d0 + d1 * d1 + d2 * d2
         j = src_order[m]
-        indices[pos] = j
-        sq[pos] = s
+        if write:
+            indices[pos] = j
+            sq[pos] = s
         pos += (s < r2) & (j != i)
     return pos
 
 
 @njit(cache=True, fastmath=False)
-def _gather_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc,
-                 skip, capacity):
+def _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc, skip,
+               offsets, indices, sq, write):
     """Every row, query by query in ascending ``i``: the sources of the surrounding
     cells, in key order. An unskipped query scans the whole of cells
     (a, b, clo..chi), which are contiguous in key order; a skipped one only each
-    cell's unskipped part. The output grows by doubling whenever a query's candidates
-    might not fit. Returns ``(offsets, indices, squared distances)``."""
-    offsets = np.zeros(n_query + 1, dtype=np.int64)
-    indices = np.empty(capacity, dtype=np.int64)
-    sq = np.empty(capacity, dtype=np.float64)
+    cell's unskipped part. Without ``write`` it fills ``offsets`` and returns the
+    most candidates of one query (the slack the written pass needs past the last
+    row); with it, it stores the rows."""
     pos = 0
+    widest = 0
     for i in range(n_query):
         a0 = cc[i, 0]
         b0 = cc[i, 1]
@@ -165,38 +168,31 @@ def _gather_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, 
         bhi = min(b0 + span, ncy - 1)
         clo = max(c0 - span, 0)
         chi = min(c0 + span, ncz - 1)
-        # the candidates of this query, at most
-        most = 0
-        for a in range(alo, ahi + 1):
-            for b in range(blo, bhi + 1):
-                base = (a * ncy + b) * ncz
-                most += src_start[2 * (base + chi + 1)] - src_start[2 * (base + clo)]
-        if pos + most > len(indices):
-            grown = max(2 * len(indices), pos + most)
-            more_i = np.empty(grown, dtype=np.int64)
-            more_s = np.empty(grown, dtype=np.float64)
-            more_i[:pos] = indices[:pos]
-            more_s[:pos] = sq[:pos]
-            indices = more_i
-            sq = more_s
         xi0 = x[i, 0]
         xi1 = x[i, 1]
         xi2 = x[i, 2]
+        most = 0
         for a in range(alo, ahi + 1):
             for b in range(blo, bhi + 1):
                 base = (a * ncy + b) * ncz
                 if skip[i]:
                     for c in range(clo, chi + 1):
                         # the unskipped sources of cell (a, b, c)
-                        pos = _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2,
-                                          src_start[2 * (base + c)],
-                                          src_start[2 * (base + c) + 1], indices, sq, pos)
+                        m0 = src_start[2 * (base + c)]
+                        m1 = src_start[2 * (base + c) + 1]
+                        most += m1 - m0
+                        pos = _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2, m0, m1,
+                                          indices, sq, pos, write)
                 else:
-                    pos = _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2,
-                                      src_start[2 * (base + clo)],
-                                      src_start[2 * (base + chi + 1)], indices, sq, pos)
-        offsets[i + 1] = pos
-    return offsets, indices, sq
+                    m0 = src_start[2 * (base + clo)]
+                    m1 = src_start[2 * (base + chi + 1)]
+                    most += m1 - m0
+                    pos = _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2, m0, m1,
+                                      indices, sq, pos, write)
+        widest = max(widest, most)
+        if not write:
+            offsets[i + 1] = pos
+    return widest
 
 
 @njit(cache=True, fastmath=False)
@@ -227,13 +223,20 @@ def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
     src_start, src_order = _counting_sort(key, n, 2 * n_cells)
     xsrc = _gather_rows(x, src_order)
     r2 = radius * radius
-    # about 40 neighbours a point in the solver's lists (fewer for walls)
-    offsets, indices, sq = _gather_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start,
-                                        src_order, xsrc, skip, 48 * n_query + 1024)
+    offsets = np.zeros(n_query + 1, dtype=np.int64)
+    none_i = np.empty(0, dtype=np.int64)
+    none_s = np.empty(0, dtype=np.float64)
+    widest = _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc,
+                        skip, offsets, none_i, none_s, False)
     total = offsets[n_query]
+    # the written pass stores every candidate of a row before it moves on: room for
+    # the last row's
+    indices = np.empty(total + widest, dtype=np.int64)
+    sq = np.empty(total + widest, dtype=np.float64)
+    _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc, skip,
+               offsets, indices, sq, True)
     for k in range(total):
         sq[k] = math.sqrt(sq[k])
-    # views: the pages past ``total`` were written at most once, for the last query
     return offsets, indices[:total], sq[:total]
 
 
@@ -353,8 +356,8 @@ def build_neighbours(x, radius, n_query, skip=None):
 
     Notes
     -----
-    Cell-linked list with cells of edge >= ``radius``, counting sort, and one
-    numba pass over the 27 neighbouring cells of each query. The expected
+    Cell-linked list with cells of edge >= ``radius``, counting sort, and two
+    numba passes (count, write) over the 27 neighbouring cells of each query. The expected
     cost is O(n * neighbours). See the module docstring for details.
 
     The grid is dense over the bounding box, with at most about
