@@ -25,17 +25,18 @@ Algorithm
 2. Compute the cell of every point. Counting-sort all points by cell (a stable
    counting sort, numba) and keep a cell-ordered copy of the coordinates, so
    that the inner loop reads contiguous memory.
-3. Two passes over the queries ``i = 0 .. n_query-1``, each testing the
-   points of the 27 surrounding cells: one counts the row of ``i`` (so the
-   output is allocated at its size), the other writes it. The rows are written
+3. One pass over the queries ``i = 0 .. n_query-1``: test the points of the
+   27 surrounding cells and write those within ``radius`` as the row of ``i``,
+   into room for ``GUESS_PER_QUERY`` neighbours a query. The rows are written
    one after the other, and the test is branch-free (every candidate is
-   written, and the row's end moves past those that pass). Before: a counting
-   pass and a fill pass that visited the sources in ascending ``j`` to get
-   sorted rows, the fill's scattered writes most of it: 84 ms against 70 ms
-   on a late slump spread (56,029 points, 1.8 million pairs, one core). One
-   pass into a guessed size was 51 ms, but when the guess fell short, the
-   copy to a larger array raised the bench's peak memory by up to 600 bytes a
-   particle.
+   written, and the row's end moves past those that pass). Should a query's
+   candidates not fit, the pass gives up, a counting pass over the queries
+   sizes the output exactly, and a second written pass fills it. Before: a
+   counting pass and a fill pass that visited the sources in ascending ``j``
+   to get sorted rows, the fill's scattered writes most of it: 84 ms against
+   51 ms on a late slump spread (56,029 points, 1.8 million pairs, one core;
+   70 ms counting first). Growing the output by a copy instead raised the
+   bench's peak memory by up to 600 bytes a particle.
 
 An optional ``skip`` flag per point leaves out the pairs of two flagged
 points (the solver flags its walls: a wall needs only its fluid neighbours).
@@ -60,6 +61,10 @@ __all__ = ["build_neighbours", "pairs_brute_force"]
 # point rounding in the cell assignment cannot hide a pair at distance just
 # below the radius in a non-adjacent cell.
 _CELL_SAFETY = 1.0 + 1e-8
+
+# Neighbours per query the one-pass search makes room for (module docstring,
+# step 3); beyond, it counts first.
+GUESS_PER_QUERY = 80
 
 # Cells per search radius along each axis (private tuning knob). With 1 the
 # cells have edge >= radius and 3^3 cells are scanned. With 2, 5^3 cells of
@@ -153,11 +158,13 @@ def _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xs
     """Every row, query by query in ascending ``i``: the sources of the surrounding
     cells, in key order. An unskipped query scans the whole of cells
     (a, b, clo..chi), which are contiguous in key order; a skipped one only each
-    cell's unskipped part. Without ``write`` it fills ``offsets`` and returns the
-    most candidates of one query (the slack the written pass needs past the last
-    row); with it, it stores the rows."""
+    cell's unskipped part. Fills ``offsets`` and returns the most candidates of one
+    query (the slack a written pass needs past the last row); with ``write`` it also
+    stores the rows, and gives up (returns -1) at the first query whose candidates
+    might not fit in ``indices``."""
     pos = 0
     widest = 0
+    room = len(indices)
     for i in range(n_query):
         a0 = cc[i, 0]
         b0 = cc[i, 1]
@@ -171,6 +178,16 @@ def _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xs
         xi0 = x[i, 0]
         xi1 = x[i, 1]
         xi2 = x[i, 2]
+        if write:
+            # the candidates of this query, at most (an unskipped query's whole cells
+            # bound a skipped one's unskipped parts)
+            most = 0
+            for a in range(alo, ahi + 1):
+                for b in range(blo, bhi + 1):
+                    base = (a * ncy + b) * ncz
+                    most += src_start[2 * (base + chi + 1)] - src_start[2 * (base + clo)]
+            if pos + most > room:
+                return -1
         most = 0
         for a in range(alo, ahi + 1):
             for b in range(blo, bhi + 1):
@@ -190,8 +207,7 @@ def _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xs
                     pos = _scan_range(xsrc, src_order, xi0, xi1, xi2, i, r2, m0, m1,
                                       indices, sq, pos, write)
         widest = max(widest, most)
-        if not write:
-            offsets[i + 1] = pos
+        offsets[i + 1] = pos
     return widest
 
 
@@ -224,17 +240,25 @@ def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
     xsrc = _gather_rows(x, src_order)
     r2 = radius * radius
     offsets = np.zeros(n_query + 1, dtype=np.int64)
-    none_i = np.empty(0, dtype=np.int64)
-    none_s = np.empty(0, dtype=np.float64)
-    widest = _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc,
-                        skip, offsets, none_i, none_s, False)
+    # one written pass into a guessed size (a solver's point has up to about 75
+    # neighbours, a wall about 35); if it falls short, a counting pass sizes the
+    # output exactly and a second written pass fills it (growing by a copy would
+    # raise the peak memory instead)
+    indices = np.empty(GUESS_PER_QUERY * n_query + 1024, dtype=np.int64)
+    sq = np.empty(len(indices), dtype=np.float64)
+    if _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc, skip,
+                  offsets, indices, sq, True) < 0:
+        indices = np.empty(0, dtype=np.int64)
+        sq = np.empty(0, dtype=np.float64)
+        widest = _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order,
+                            xsrc, skip, offsets, indices, sq, False)
+        # the written pass stores every candidate of a row before it moves on: room
+        # for the last row's
+        indices = np.empty(offsets[n_query] + widest, dtype=np.int64)
+        sq = np.empty(len(indices), dtype=np.float64)
+        _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc, skip,
+                   offsets, indices, sq, True)
     total = offsets[n_query]
-    # the written pass stores every candidate of a row before it moves on: room for
-    # the last row's
-    indices = np.empty(total + widest, dtype=np.int64)
-    sq = np.empty(total + widest, dtype=np.float64)
-    _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc, skip,
-               offsets, indices, sq, True)
     for k in range(total):
         sq[k] = math.sqrt(sq[k])
     return offsets, indices[:total], sq[:total]
@@ -356,8 +380,9 @@ def build_neighbours(x, radius, n_query, skip=None):
 
     Notes
     -----
-    Cell-linked list with cells of edge >= ``radius``, counting sort, and two
-    numba passes (count, write) over the 27 neighbouring cells of each query. The expected
+    Cell-linked list with cells of edge >= ``radius``, counting sort, and one
+    numba pass over the 27 neighbouring cells of each query (two passes, count
+    and write, when the rows are longer than ``GUESS_PER_QUERY``). The expected
     cost is O(n * neighbours). See the module docstring for details.
 
     The grid is dense over the bounding box, with at most about
