@@ -71,7 +71,7 @@ def coarse_rows(offsets, indices, weights, scale, diag, agg, cell_ijk, neighbour
     centre = (reach * width + reach) * width + reach
     local = np.zeros(slots)
     az_off = np.zeros(n + 1, np.int64)
-    # at most a slot each (the pages past the last row are never touched)
+    # at most a slot each; cut to size at the end
     az_col = np.empty(n * slots, np.int32)
     az_val = np.empty(n * slots)
     m = 0
