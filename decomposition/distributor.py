@@ -134,11 +134,4 @@ class Distributor:
         if subset is None:
             return cg(self.comm, matvec, b, refresh=self.refresh, **kwargs)
         n = len(subset) - self.halo.n_ghosts
-        rows, ghosts = np.flatnonzero(subset[:n]), np.flatnonzero(subset[n:])
-
-        def refresh(v):
-            full = np.zeros((n,) + v.shape[1:])
-            full[rows] = v
-            return self.refresh(full)[ghosts]
-
-        return cg(self.comm, matvec, b, refresh=refresh, **kwargs)
+        return cg(self.comm, matvec, b, refresh=self.halo.restricted(subset[:n], subset[n:]).exchange, **kwargs)

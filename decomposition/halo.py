@@ -80,6 +80,24 @@ class Halo:
         :meth:`exchange_positions`, which adds each ghost's image shift."""
         return self.pattern.run(np.ascontiguousarray(values)[self.send_index])
 
+    def restricted(self, owned: np.ndarray, ghosts: np.ndarray) -> "Halo":
+        """The halo of a subset of the particles, for fields that hold the subset alone:
+        ``owned`` (bool over the owned particles) and ``ghosts`` (bool over the ghosts,
+        the owners' ``owned`` as :meth:`exchange` brings it). Its :meth:`exchange` takes
+        the owned subset's values, in order, and returns those of the subset's ghosts,
+        what the exchange of the whole field gives at them, while sending the subset's
+        rows alone (no whole field is filled, no row outside the subset travels).
+        Local: every rank counts what it sends and receives itself."""
+        owned, ghosts = np.asarray(owned, bool), np.asarray(ghosts, bool)
+        size = self.comm.size
+        keep = owned[self.send_index]
+        dest = np.repeat(np.arange(size), self.pattern.send_counts)
+        source = np.repeat(np.arange(size), self.pattern.recv_counts)
+        pattern = SparseExchange(self.comm, np.bincount(dest[keep], minlength=size),
+                                 np.bincount(source[ghosts], minlength=size))
+        number = np.cumsum(owned) - 1
+        return Halo(self.comm, number[self.send_index[keep]], self.send_shift[keep], pattern, self.position)
+
     def exchange_positions(self, x: np.ndarray) -> np.ndarray:
         """The ghosts' positions: owned positions plus each ghost's image shift."""
         return self.pattern.run(x[self.send_index] + self.send_shift)

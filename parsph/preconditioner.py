@@ -104,25 +104,57 @@ def coarse_rows(offsets, indices, weights, scale, diag, agg, cell_ijk, neighbour
 
 
 @njit(cache=True)
-def restrict_and_dots(agg, dinv, r, nc, az_off, az_col, az_val, deflate):
+def restrict_and_dots(agg, dinv, r, nc, t_off, t_row, t_val, deflate):
     """This rank's share of what one application sums over the ranks:
-    [r.r, r.D^{-1}r, Z^T r, and with ``deflate`` (AZ)^T D^{-1} r], flattened."""
+    [r.r, r.D^{-1}r, Z^T r, and with ``deflate`` (AZ)^T D^{-1} r], flattened, with
+    (D^{-1} AZ)^T given as a CSR over the coarse unknowns (:func:`scaled_transpose`): a
+    gather per coarse unknown, where the rows of AZ would scatter into the few
+    aggregates around each row (four times slower at 24,000 rows, k = 3)."""
     k = r.shape[1]
     out = np.zeros(2 + (2 if deflate else 1) * nc * k)
-    t0 = 2 + nc * k
+    rr = 0.0
+    rdr = 0.0
     for i in range(r.shape[0]):
         a = agg[i]
         for c in range(k):
             v = r[i, c]
-            out[0] += v * v
-            out[1] += dinv[i] * v * v
+            rr += v * v
+            rdr += dinv[i] * v * v
             if a >= 0:
                 out[2 + a * k + c] += v
-        if deflate:
-            for q in range(az_off[i], az_off[i + 1]):
-                for c in range(k):
-                    out[t0 + az_col[q] * k + c] += az_val[q] * dinv[i] * r[i, c]
+    out[0] = rr
+    out[1] = rdr
+    if deflate:
+        t0 = 2 + nc * k
+        for a in range(nc):
+            for c in range(k):
+                acc = 0.0
+                for q in range(t_off[a], t_off[a + 1]):
+                    acc += t_val[q] * r[t_row[q], c]
+                out[t0 + a * k + c] = acc
     return out
+
+
+@njit(cache=True)
+def scaled_transpose(az_off, az_col, az_val, dinv, nc):
+    """(D^{-1} AZ)^T as a CSR over the ``nc`` coarse unknowns, from AZ as a CSR over
+    the rows (``dinv`` = D^{-1} of each row): ``(t_off, t_row, t_val)``, each coarse
+    unknown's rows ascending."""
+    t_off = np.zeros(nc + 1, np.int64)
+    for q in range(len(az_col)):
+        t_off[az_col[q] + 1] += 1
+    for a in range(nc):
+        t_off[a + 1] += t_off[a]
+    fill = t_off[:-1].copy()
+    t_row = np.empty(len(az_col), np.int64)
+    t_val = np.empty(len(az_col))
+    for i in range(len(az_off) - 1):
+        for q in range(az_off[i], az_off[i + 1]):
+            a = az_col[q]
+            t_row[fill[a]] = i
+            t_val[fill[a]] = dinv[i] * az_val[q]
+            fill[a] += 1
+    return t_off, t_row, t_val
 
 
 @njit(cache=True)
@@ -237,16 +269,16 @@ def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
     # the known rows of AZ are empty: its rows of the unknowns alone
     az_off, az_col, az_val = az
     az = (np.concatenate(([0], az_off[rows + 1])), az_col, az_val)
-    return TwoLevel(dist, dinv, agg[rows], nc, lu, az, deflate)
+    return TwoLevel(dist, dinv, agg[rows], nc, lu, az, scaled_transpose(*az, dinv, nc), deflate)
 
 
 class TwoLevel:
     """The two-level preconditioner (module docstring) with E factored: A-DEF2 with
     ``deflate`` (and then the CG start is corrected, :meth:`start`), else AD."""
 
-    def __init__(self, dist, dinv, agg, nc, lu, az, deflate):
+    def __init__(self, dist, dinv, agg, nc, lu, az, az_t, deflate):
         self.dist, self.dinv, self.agg, self.nc, self.lu = dist, dinv, agg, nc, lu
-        self.az, self.deflate = az, deflate
+        self.az, self.az_t, self.deflate = az, az_t, deflate
 
     def fused(self, r):
         """(M^{-1} r, r.r, r.M^{-1}r) with one sum over the ranks. With y = D^{-1} r,
@@ -254,7 +286,7 @@ class TwoLevel:
         r.M^{-1}r = r.y + s.u (AD: t = 0)."""
         r2 = r[:, None] if r.ndim == 1 else r
         k = r2.shape[1]
-        g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc, *self.az, self.deflate))
+        g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc, *self.az_t, self.deflate))
         s = g[2:2 + self.nc * k].reshape(self.nc, k)
         rhs = s - g[2 + self.nc * k:].reshape(self.nc, k) if self.deflate else s
         u = self.lu.solve(rhs).reshape(rhs.shape)
@@ -267,7 +299,7 @@ class TwoLevel:
         if not self.deflate:
             return x, r
         x2, r2 = (x[:, None], r[:, None]) if r.ndim == 1 else (x, r)
-        zero = np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0)
+        zero = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc, *zero, False))
         u = self.lu.solve(g[2:].reshape(self.nc, r2.shape[1])).reshape(self.nc, r2.shape[1])
         coarse_start(x2, r2, self.agg, *self.az, u)

@@ -98,6 +98,16 @@ for it in range(2):
     assert np.array_equal(dist.refresh(v), np.stack([gh.ids * 1.0, -gh.ids * 2.0, gh.ids + 0.5 * it], axis=1))
 assert np.array_equal(dist.halo.exchange_positions(ps["x"]), gh["x"])
 
+# a subset's halo (the CG's unknowns): from the subset's values alone, the whole
+# field's exchange at the subset's ghosts
+sub = ps.ids % 3 != 1
+sub_gh = dist.refresh(sub.astype(np.int8)).astype(bool)
+assert np.array_equal(sub_gh, gh.ids % 3 != 1)
+restricted = dist.halo.restricted(sub, sub_gh)
+for f in (ps.ids * 1.5 + 0.25, np.stack([ps.ids * 1.0, -ps.ids * 2.0, ps.ids + 0.5], axis=1)):
+    assert np.array_equal(restricted.exchange(f[sub]), dist.refresh(f)[sub_gh])
+assert restricted.n_ghosts == int(sub_gh.sum())
+
 n_ghosts, n_owned = comm.allgather(len(gh)), comm.allgather(len(ps))
 if me == 0:
     print(f"OK halo seed={seed} box={spec} scenario={scenario} w={w} ranks={comm.size} "
