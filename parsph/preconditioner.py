@@ -52,12 +52,29 @@ COARSE_MAX = 3000
 CELL_GROWTH = 1.1
 
 
+#: bits per axis of a packed cell key (:func:`cell_keys`)
+_KEY_BITS = 21
+_KEY_MASK = (1 << _KEY_BITS) - 1
+
+
+def cell_keys(agg, cell_ijk):
+    """The grid cell of every row's aggregate packed into one integer,
+    (i << 42) | (j << 21) | k, -1 for a row outside the coarse space: one lookup per
+    pair in :func:`coarse_rows` instead of two."""
+    if cell_ijk.size and cell_ijk.max() > _KEY_MASK:
+        raise ValueError(f"a coarse grid of {cell_ijk.max() + 1} cells along an axis is beyond the packed keys")
+    ijk = cell_ijk[np.maximum(agg, 0)]
+    key = (ijk[:, 0] << 2 * _KEY_BITS) | (ijk[:, 1] << _KEY_BITS) | ijk[:, 2]
+    return np.where(agg >= 0, key, -1)
+
+
 @njit(cache=True)
-def coarse_rows(offsets, indices, weights, scale, diag, agg, cell_ijk, neighbour, reach):
+def coarse_rows(offsets, indices, weights, scale, diag, agg, key, neighbour, reach):
     r"""AZ as a CSR over the coarse unknowns and E = Z^T A Z as a stencil, for A of
     :mod:`parsph.csr` given by its full neighbour lists (``offsets``, ``indices``,
     the pair weights c_ij; a_ij = ``scale`` c_ij) and its diagonal; ``agg`` (owned +
-    ghosts) is -1 on the known rows and columns. Each owned row of AZ is summed in a
+    ghosts) is -1 on the known rows and columns, ``key`` their cells
+    (:func:`cell_keys`). Each owned row of AZ is summed in a
     stencil of the (2 ``reach`` + 1)^3 cell offsets around its aggregate and written
     out as (AZ)_iJ for the aggregate J = ``neighbour[I, s]`` at the offset s; ``e[I, s]``
     sums the rows of the owned members of I, so the ranks' E add up to the whole.
@@ -67,7 +84,7 @@ def coarse_rows(offsets, indices, weights, scale, diag, agg, cell_ijk, neighbour
     last = width - 1
     slots = width ** 3
     n = len(offsets) - 1
-    e = np.zeros((cell_ijk.shape[0], slots))
+    e = np.zeros((neighbour.shape[0], slots))
     centre = (reach * width + reach) * width + reach
     local = np.zeros(slots)
     az_off = np.zeros(n + 1, np.int64)
@@ -79,14 +96,18 @@ def coarse_rows(offsets, indices, weights, scale, diag, agg, cell_ijk, neighbour
     for i in range(n):
         a = agg[i]
         if a >= 0:
+            ka = key[i]
+            a0 = (ka >> 2 * _KEY_BITS) - reach
+            a1 = ((ka >> _KEY_BITS) & _KEY_MASK) - reach
+            a2 = (ka & _KEY_MASK) - reach
             local[centre] = diag[i]
             for k in range(offsets[i], offsets[i + 1]):
-                b = agg[indices[k]]
-                if b < 0:
+                kb = key[indices[k]]
+                if kb < 0:
                     continue
-                d0 = cell_ijk[b, 0] - cell_ijk[a, 0] + reach
-                d1 = cell_ijk[b, 1] - cell_ijk[a, 1] + reach
-                d2 = cell_ijk[b, 2] - cell_ijk[a, 2] + reach
+                d0 = (kb >> 2 * _KEY_BITS) - a0
+                d1 = ((kb >> _KEY_BITS) & _KEY_MASK) - a1
+                d2 = (kb & _KEY_MASK) - a2
                 if d0 < 0 or d0 > last or d1 < 0 or d1 > last or d2 < 0 or d2 > last:
                     dropped += 1
                     continue
@@ -260,7 +281,7 @@ def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
     # a neighbour within reach_m lies at most this many cells away along each axis
     reach = int(np.ceil(reach_m / cell * (1 + 1e-9)))
     neighbour = neighbour_table(cell_ijk, number, shape, reach)
-    az, e, dropped = coarse_rows(*lists, diag, agg_a, cell_ijk, neighbour, reach)
+    az, e, dropped = coarse_rows(*lists, diag, agg_a, cell_keys(agg_a, cell_ijk), neighbour, reach)
     e = coarse_operator(dist.sum(e.ravel()).reshape(e.shape), neighbour)
     # E is SPD: no pivoting, a symmetric fill-reducing order
     lu = scipy.sparse.linalg.splu(e, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,

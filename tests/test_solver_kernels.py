@@ -103,7 +103,8 @@ def test_two_level_preconditioner_against_its_definition(system):
     z[np.flatnonzero(unknown), agg[unknown]] = 1.0
     reach = int(np.ceil(2 * H / cell * (1 + 1e-9)))
     neighbour = pc.neighbour_table(cell_ijk, number, shape, reach)
-    (az_off, az_col, az_val), e, dropped = pc.coarse_rows(off_o, idx_o, c_o, 1.0, diag_o, agg, cell_ijk,
+    (az_off, az_col, az_val), e, dropped = pc.coarse_rows(off_o, idx_o, c_o, 1.0, diag_o, agg,
+                                                          pc.cell_keys(agg, cell_ijk),
                                                           neighbour, reach)
     e = pc.coarse_operator(e, neighbour).toarray()
     assert dropped == 0
