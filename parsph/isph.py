@@ -412,10 +412,10 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
     """The implicit viscous step (module docstring, phase 3) under the acceleration
     ``accel`` (n x 3, m/s^2) of the unknown rows."""
     n = len(ps)
-    c = ph.laplacian_factor * op.laplacian_weights(off, idx, r_ij, vol_a, eta_a, ph.h, True)
     unknown_a = kind_a != WALL
     # no-slip walls by Morris's extrapolation; a slip wall (beta = -1) drops out
-    c = op.no_slip_weights(off, idx, xa, ~unknown_a, normal_a, depth_a, c, eta_a, ph.dx, beta_a)
+    c = op.viscous_weights(off, idx, r_ij, xa, vol_a, eta_a, ph.h, ph.laplacian_factor, ~unknown_a, normal_a,
+                           depth_a, ph.dx, beta_a)
     unknown = unknown_a[:n]
     mass = ps["m"]
     diag = op.assemble_diagonal(off, c, dt, mass, unknown)

@@ -60,11 +60,13 @@ def support_sums(offsets, indices, x, vol, h, dx):
     w0 = w_wendland(0.0, h)
     wdx = w_wendland(dx, h)
     for i in range(n):
-        m[:, :] = 0.0
         acc = 0.0
         g0 = 0.0
         g1 = 0.0
         g2 = 0.0
+        # the correction's sum in scalars, which stay in registers (an array's would
+        # not: 10% of the pass)
+        m00 = m01 = m02 = m11 = m12 = m22 = 0.0
         s = vol[i] * w0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
@@ -79,18 +81,20 @@ def support_sums(offsets, indices, x, vol, h, dx):
             g2 += fc * d2
             f = vol[j] * fr
             # (x_j - x_i)_a (r_ij F)_b = -d_a d_b F
-            m[0, 0] -= d0 * d0 * f
-            m[0, 1] -= d0 * d1 * f
-            m[0, 2] -= d0 * d2 * f
-            m[1, 1] -= d1 * d1 * f
-            m[1, 2] -= d1 * d2 * f
-            m[2, 2] -= d2 * d2 * f
+            m00 -= d0 * d0 * f
+            m01 -= d0 * d1 * f
+            m02 -= d0 * d2 * f
+            m11 -= d1 * d1 * f
+            m12 -= d1 * d2 * f
+            m22 -= d2 * d2 * f
             s += vol[j] * w
         divr[i] = acc
         gradc[i, 0] = g0
         gradc[i, 1] = g1
         gradc[i, 2] = g2
         vsum[i] = s
+        m[0, 0], m[0, 1], m[0, 2] = m00, m01, m02
+        m[1, 1], m[1, 2], m[2, 2] = m11, m12, m22
         _invert_correction(m, corr, i)
     return divr, gradc, corr, vsum
 
@@ -150,7 +154,7 @@ def velocity_gradient(offsets, indices, x, v, vol, corr, h, is_wall, normal, dep
     r"""G_i[a, b] = dv_a/dx_b = \sum_j V_j (v_j - v_i)_a (L_i grad W_ij)_b.
 
     For a fluid particle, a wall neighbour counts with the no-slip velocity it takes in
-    the viscous operator, :math:`u_w - \beta (u_i - u_w)` (:func:`no_slip_weights`), so
+    the viscous operator, :math:`u_w - \beta (u_i - u_w)` (:func:`viscous_weights`), so
     the shear rate at a no-slip wall is that of the flow, not of the wall particles.
     ``beta_max`` holds the cap of each wall particle; -1 makes a wall free-slip (it
     moves with the fluid, so it neither shears it nor enters its gradient)."""
@@ -232,27 +236,33 @@ def laplacian_weights(offsets, indices, dist, vol, coef, h, harmonic):
 
 
 @njit(cache=True)
-def no_slip_weights(offsets, indices, x, is_wall, normal, depth, weights, eta, dx, beta_max):
-    r"""Viscous weights with the wall velocity extrapolated for no-slip at the wall
-    surface (Morris, Fox & Zhu 1997): for a fluid particle i and a wall particle j at
-    depth d_j below the surface, the wall takes the velocity
+def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal, depth, dx, beta_max):
+    r"""The pair weights of the viscous operator, in one pass: ``factor`` (the lattice
+    normalisation) times the weights of :func:`laplacian_weights` with k_ij the harmonic
+    mean of the viscosities ``eta``, and with the wall velocity extrapolated for no-slip
+    at the wall surface (Morris, Fox & Zhu 1997): for a fluid particle i and a wall
+    particle j at depth d_j below the surface, the wall takes the velocity
     :math:`u_w - \beta (u_i - u_w)`, :math:`\beta = \min(d_j / d_i, \beta_{max})` with
     d_i the distance of i from the surface, so :math:`c_{ij}` becomes
     :math:`(1 + \beta) c_{ij}`; and the pair's viscosity is the fluid's own,
     :math:`2\eta_i` for :math:`\eta_i + \eta_j` (the wall has no rheology of its own).
-    Other pairs keep their weight. ``beta_max`` is per particle; a free-slip wall has -1,
-    which takes it out of the fluid's viscous operator."""
-    out = weights.copy()
+    ``beta_max`` is per particle; a free-slip wall has -1, which takes it out of the
+    fluid's viscous operator."""
+    out = np.empty(len(indices))
     n = len(offsets) - 1
+    e2 = EPS2 * h * h
     for i in range(n):
-        if is_wall[i]:
-            continue
+        fluid = not is_wall[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            if not is_wall[j]:
-                continue
-            beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
-            out[k] = weights[k] * (1.0 + beta) * 2.0 * eta[i] / (eta[i] + eta[j])
+            r2 = dist[k] * dist[k]
+            f = -f_wendland(np.sqrt(r2), h) * r2 / (r2 + e2)
+            kk = 4.0 * eta[i] * eta[j] / (eta[i] + eta[j])
+            w = factor * (vol[i] * vol[j] * kk * f)
+            if fluid and is_wall[j]:
+                beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
+                w = w * (1.0 + beta) * 2.0 * eta[i] / (eta[i] + eta[j])
+            out[k] = w
     return out
 
 

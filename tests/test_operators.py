@@ -56,6 +56,31 @@ def test_laplacian_of_a_quadratic_and_free_surface_marker(cube):
     assert np.all(divr[top_face] < 2.2)
 
 
+def test_viscous_weights_are_the_harmonic_laplacian_with_the_no_slip_extrapolation(cube):
+    """The fused pass against its definition written out: factor times the Laplacian
+    weights with the harmonic mean of eta, and for a fluid row's wall neighbour the
+    factor (1 + beta) 2 eta_i / (eta_i + eta_j), beta = min(d_j / max(d_i, dx/2), cap)."""
+    x, off, idx, r, vol, centre = cube
+    rng = np.random.default_rng(3)
+    wall = x[:, 2] < 0.25  # the bottom layers: a plate, its surface at z = 0.25
+    normal = np.zeros((len(x), 3))
+    normal[wall, 2] = 1.0
+    depth = np.where(wall, 0.25 - x[:, 2], 0.0)
+    cap = np.where(rng.random(len(x)) < 0.2, -1.0, 1.5)  # some walls free-slip
+    eta = rng.uniform(40.0, 2e6, len(x))
+    factor = 1.07
+    got = op.viscous_weights(off, idx, r, x, vol, eta, H, factor, wall, normal, depth, DX, cap)
+    want = factor * op.laplacian_weights(off, idx, r, vol, eta, H, True)
+    i = np.repeat(np.arange(len(x)), np.diff(off))
+    j = idx
+    pair = ~wall[i] & wall[j]
+    di = (x[i] - x[j])[pair] @ np.array([0.0, 0.0, 1.0]) - depth[j][pair]
+    beta = np.minimum(depth[j][pair] / np.maximum(di, 0.5 * DX), cap[j][pair])
+    want[pair] = want[pair] * (1.0 + beta) * 2.0 * eta[i][pair] / (eta[i][pair] + eta[j][pair])
+    assert pair.sum() > 1000 and (beta < 0).any() and (beta > 0).any()
+    assert np.allclose(got, want, rtol=1e-13, atol=0.0)
+
+
 def test_apparent_bingham_viscosity():
     gdot = np.array([0.0, 1e-12, 1e-6, 1e-3, 1.0, 100.0])
     eta, tau0, m = 40.0, 16.0, 1e5
