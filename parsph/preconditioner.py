@@ -233,25 +233,62 @@ def aggregates(x, unknown, dist, dx, cell_dx=COARSE_CELL_DX, most=COARSE_MAX):
     return agg, cell_ijk, number, tuple(int(s) for s in shape), cell
 
 
-def stencil_offsets(reach):
-    """The cell offsets of the stencil slots, (width^3, 3), ordered like a C array."""
-    width = 2 * reach + 1
-    return np.stack(np.unravel_index(np.arange(width ** 3), (width,) * 3), axis=1) - reach
-
-
+@njit(cache=True)
 def neighbour_table(cell_ijk, number, shape, reach):
-    """neighbour[I, s]: the aggregate at the cell offset s from I (-1: none)."""
-    to = cell_ijk[:, None, :] + stencil_offsets(reach)[None, :, :]
-    inside = np.all((to >= 0) & (to < np.asarray(shape)), axis=2)
-    flat = np.ravel_multi_index(np.where(inside[..., None], to, 0).reshape(-1, 3).T, shape)
-    return np.where(inside, number[flat].reshape(inside.shape), -1)
+    """neighbour[I, s]: the aggregate at the cell offset s from I (-1: none), the
+    offsets of the (2 ``reach`` + 1)^3 stencil slots ordered like a C array (the last
+    axis fastest); ``number`` is the aggregate of every cell of the grid of ``shape``
+    (-1: empty), flattened in C order."""
+    width = 2 * reach + 1
+    nc = cell_ijk.shape[0]
+    s0, s1, s2 = shape
+    out = np.full((nc, width ** 3), -1, np.int64)
+    for a in range(nc):
+        s = 0
+        for d0 in range(-reach, reach + 1):
+            i = cell_ijk[a, 0] + d0
+            for d1 in range(-reach, reach + 1):
+                j = cell_ijk[a, 1] + d1
+                for d2 in range(-reach, reach + 1):
+                    k = cell_ijk[a, 2] + d2
+                    if 0 <= i < s0 and 0 <= j < s1 and 0 <= k < s2:
+                        out[a, s] = number[(i * s1 + j) * s2 + k]
+                    s += 1
+    return out
+
+
+@njit(cache=True)
+def _stencil_columns(stencil, neighbour):
+    """E's compressed columns from its stencil: column b holds the rows
+    a = neighbour[b, s] (ascending with s) with the entry of a at the opposite slot,
+    e[a, slots - 1 - s], where that is not zero."""
+    nc, slots = stencil.shape
+    indptr = np.zeros(nc + 1, np.int64)
+    for b in range(nc):
+        for s in range(slots):
+            a = neighbour[b, s]
+            if a >= 0 and stencil[a, slots - 1 - s] != 0.0:
+                indptr[b + 1] += 1
+        indptr[b + 1] += indptr[b]
+    indices = np.empty(indptr[nc], np.int64)
+    data = np.empty(indptr[nc])
+    m = 0
+    for b in range(nc):
+        for s in range(slots):
+            a = neighbour[b, s]
+            if a >= 0 and stencil[a, slots - 1 - s] != 0.0:
+                indices[m] = a
+                data[m] = stencil[a, slots - 1 - s]
+                m += 1
+    return indptr, indices, data
 
 
 def coarse_operator(stencil, neighbour):
-    """E as a scipy CSC matrix from its stencil (:func:`coarse_rows`)."""
-    rows, slots = np.nonzero(stencil)
+    """E as a scipy CSC matrix from its stencil (:func:`coarse_rows`): e[a, s] is the
+    entry of row a in the column of the aggregate at slot s, neighbour[a, s]."""
+    indptr, indices, data = _stencil_columns(stencil, neighbour)
     nc = len(stencil)
-    return scipy.sparse.csc_matrix((stencil[rows, slots], (rows, neighbour[rows, slots])), shape=(nc, nc))
+    return scipy.sparse.csc_matrix((data, indices, indptr), shape=(nc, nc))
 
 
 def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
