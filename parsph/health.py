@@ -170,7 +170,10 @@ class HealthCheck:
 
     @staticmethod
     def _non_finite(x, v, p) -> np.ndarray:
-        return ~(np.isfinite(x).all(axis=1) & np.isfinite(v).all(axis=1) & np.isfinite(p))
+        finite = np.isfinite(p)
+        for a in range(3):  # column by column: .all(axis=1) over (n, 3) is slower
+            finite &= np.isfinite(x[:, a]) & np.isfinite(v[:, a])
+        return ~finite
 
     def _escaped(self, x: np.ndarray, kind: np.ndarray) -> np.ndarray:
         box = self.dist.box
