@@ -19,14 +19,15 @@ shifted positions.
 Algorithm
 ---------
 1. Find the bounding box of all points (numpy). Cover it with a regular grid
-   of cells whose edge is at least ``radius`` in every direction. If the grid
+   of cells whose edge is at least ``radius / _SUBDIV`` (half the radius) in
+   every direction. If the grid
    would have more than about ``8 n + 1000`` cells, the cells are made larger.
    This keeps the memory bounded for very spread point sets.
 2. Compute the cell of every point. Counting-sort all points by cell (a stable
    counting sort, numba) and keep a cell-ordered copy of the coordinates, so
    that the inner loop reads contiguous memory.
 3. One pass over the queries ``i = 0 .. n_query-1``: test the points of the
-   27 surrounding cells and write those within ``radius`` as the row of ``i``,
+   5^3 surrounding cells and write those within ``radius`` as the row of ``i``,
    into room for ``GUESS_PER_QUERY`` neighbours a query. The rows are written
    one after the other, and the test is branch-free (every candidate is
    written, and the row's end moves past those that pass). Should a query's
@@ -68,9 +69,10 @@ GUESS_PER_QUERY = 80
 
 # Cells per search radius along each axis (private tuning knob). With 1 the
 # cells have edge >= radius and 3^3 cells are scanned. With 2, 5^3 cells of
-# edge >= radius/2 are scanned. They cover (2.5 r)^3 instead of (3 r)^3, but
-# the extra loop overhead makes this only ~5-10 % faster at ~60 neighbours.
-_SUBDIV = 1
+# edge >= radius/2 are scanned: they cover (2.5 r)^3 instead of (3 r)^3, 42%
+# fewer candidates, in 25 runs of contiguous cells instead of 9. On a slump's
+# mid spread (48,907 points, 1.75 million pairs, one core) 79 ms against 107.
+_SUBDIV = 2
 
 
 # ---------------------------------------------------------------------------
