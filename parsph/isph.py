@@ -269,7 +269,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # of a slump's pairs once the spread covers the plate
     off, idx, r_ij = build_neighbours(xa, support, n, skip=kind_a == WALL)
     tm.lap("neighbours")
-    divr, gc, corr, vsum = op.support_sums(off, idx, xa, vol_a, h, ph.dx)
+    divr, gc, corr, vsum = op.support_sums(off, idx, r_ij, xa, vol_a, h, ph.dx)
     gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
     wall = ps["kind"] == WALL
     # div r alone misses surface particles beside a wall that rises above the fluid
@@ -307,12 +307,12 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     gp_old = None
     if ph.incremental_projection:
         p_old = np.concatenate([ps["p"], dist.refresh(ps["p"])])
-        gp_old = op.gradient(off, idx, xa, p_old, vol_a, corr, h)
+        gp_old = op.gradient(off, idx, r_ij, xa, p_old, vol_a, corr, h)
         gp_old[wall] = 0.0
         accel -= gp_old / ps["rho"][:, None]
     u_a, v_star, vis_iters = v_a, ps["v"], 0
     for sweep in range(ph.picard_iterations):
-        grad = op.velocity_gradient(off, idx, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
+        grad = op.velocity_gradient(off, idx, r_ij, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
                                     depth_a, ph.dx, beta_a)
         gdot = op.shear_rate(grad)
         eta = apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap)
@@ -338,7 +338,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     vs_a = np.concatenate([v_star, dist.refresh(v_star)])
     # walls enter the pressure equation through their own rows (see _pressure), not
     # through the fluid's divergence
-    div = op.divergence(off, idx, xa, vs_a, vol_a, h, kind_a != WALL)
+    div = op.divergence(off, idx, r_ij, xa, vs_a, vol_a, h, kind_a != WALL)
     if ph.density_relaxation > 0:
         # density-invariant term (Asai et al. 2012): the compression the approximate
         # projection leaves behind is pushed back out over the following steps. The
@@ -354,7 +354,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
 
     # 5. corrector
     p_a = np.concatenate([p, dist.refresh(p)])
-    gp = op.gradient(off, idx, xa, p_a, vol_a, corr, h)
+    gp = op.gradient(off, idx, r_ij, xa, p_a, vol_a, corr, h)
     moving = ~wall
     v_new = ps["v"].copy()
     v_new[moving] = v_star[moving] - dt * gp[moving] / ps["rho"][moving, None]

@@ -27,16 +27,16 @@ EPS2 = 0.01
 
 
 @njit(cache=True, inline="always")
-def separation(x, i, j):
-    """r_ij = x_i - x_j and its length, as (dx, dy, dz, r)."""
-    d0 = x[i, 0] - x[j, 0]
-    d1 = x[i, 1] - x[j, 1]
-    d2 = x[i, 2] - x[j, 2]
-    return d0, d1, d2, np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+def difference(x, i, j):
+    """r_ij = x_i - x_j, as (dx, dy, dz). Its length is the neighbour search's
+    distance of the pair, ``dist[k]`` (:func:`parsph.neighbours.build_neighbours`, the
+    same arithmetic bit for bit): read from the list, it spares the pair a square root
+    (a third of :func:`support_sums`)."""
+    return x[i, 0] - x[j, 0], x[i, 1] - x[j, 1], x[i, 2] - x[j, 2]
 
 
 @njit(cache=True)
-def support_sums(offsets, indices, x, vol, h, dx):
+def support_sums(offsets, indices, dist, x, vol, h, dx):
     r"""The sums over each support that the step needs of the geometry alone, in one pass
     over the pairs (they share |r_ij| and F_ij):
 
@@ -70,7 +70,8 @@ def support_sums(offsets, indices, x, vol, h, dx):
         s = vol[i] * w0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0, d1, d2, r = separation(x, i, j)
+            d0, d1, d2 = difference(x, i, j)
+            r = dist[k]
             fr = f_wendland(r, h)
             w = w_wendland(r, h)
             acc -= vol[j] * r * r * fr
@@ -150,7 +151,7 @@ def no_slip_beta(x, i, j, normal, depth, dx, beta_max):
 
 
 @njit(cache=True)
-def velocity_gradient(offsets, indices, x, v, vol, corr, h, is_wall, normal, depth, dx, beta_max):
+def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, normal, depth, dx, beta_max):
     r"""G_i[a, b] = dv_a/dx_b = \sum_j V_j (v_j - v_i)_a (L_i grad W_ij)_b.
 
     For a fluid particle, a wall neighbour counts with the no-slip velocity it takes in
@@ -167,7 +168,8 @@ def velocity_gradient(offsets, indices, x, v, vol, corr, h, is_wall, normal, dep
         t00 = t01 = t02 = t10 = t11 = t12 = t20 = t21 = t22 = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0, d1, d2, r = separation(x, i, j)
+            d0, d1, d2 = difference(x, i, j)
+            r = dist[k]
             f = vol[j] * f_wendland(r, h)
             if is_wall[j] and not is_wall[i]:
                 f *= 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
@@ -318,7 +320,7 @@ def known_coupling(offsets, indices, weights, scale, unknown, u_known):
 
 
 @njit(cache=True)
-def divergence(offsets, indices, x, v, vol, h, use):
+def divergence(offsets, indices, dist, x, v, vol, h, use):
     r"""(div v)_i = \sum_{j used} V_j (v_j - v_i) . grad W_ij (a neighbour j with
     ``use[j]`` false contributes nothing, as if it moved with i)."""
     n = len(offsets) - 1
@@ -329,7 +331,8 @@ def divergence(offsets, indices, x, v, vol, h, use):
             j = indices[k]
             if not use[j]:
                 continue
-            d0, d1, d2, r = separation(x, i, j)
+            d0, d1, d2 = difference(x, i, j)
+            r = dist[k]
             f = vol[j] * f_wendland(r, h)
             acc += f * ((v[j, 0] - v[i, 0]) * d0 + (v[j, 1] - v[i, 1]) * d1 + (v[j, 2] - v[i, 2]) * d2)
         out[i] = acc
@@ -386,7 +389,7 @@ def surface_weights(offsets, indices, x, weights, free, normal, delta):
 
 
 @njit(cache=True)
-def gradient(offsets, indices, x, p, vol, corr, h):
+def gradient(offsets, indices, dist, x, p, vol, corr, h):
     r"""(grad p)_i = L_i \sum_j V_j (p_j - p_i) grad W_ij: exact for linear p where
     the correction L_i is available."""
     n = len(offsets) - 1
@@ -397,7 +400,8 @@ def gradient(offsets, indices, x, p, vol, corr, h):
         a2 = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            d0, d1, d2, r = separation(x, i, j)
+            d0, d1, d2 = difference(x, i, j)
+            r = dist[k]
             f = vol[j] * (p[j] - p[i]) * f_wendland(r, h)
             a0 += f * d0
             a1 += f * d1

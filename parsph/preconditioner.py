@@ -62,7 +62,8 @@ def cell_keys(agg, cell_ijk):
     (i << 42) | (j << 21) | k, -1 for a row outside the coarse space: one lookup per
     pair in :func:`coarse_rows` instead of two."""
     if cell_ijk.size and cell_ijk.max() > _KEY_MASK:
-        raise ValueError(f"a coarse grid of {cell_ijk.max() + 1} cells along an axis is beyond the packed keys")
+        raise ValueError(f"a coarse grid of {cell_ijk.max() + 1} cells along an axis is beyond "
+                         f"the packed keys")
     ijk = cell_ijk[np.maximum(agg, 0)]
     key = (ijk[:, 0] << 2 * _KEY_BITS) | (ijk[:, 1] << _KEY_BITS) | ijk[:, 2]
     return np.where(agg >= 0, key, -1)

@@ -117,7 +117,7 @@ def mean_interior_density(ps: ParticleSet, dist: Distributor, ph: Physics) -> fl
     xa = np.concatenate([ps["x"], gh["x"]])
     off, idx, r = build_neighbours(xa, 2 * ph.h, len(ps))
     vol_a = np.concatenate([ps["vol"], gh["vol"]])
-    divr = op.support_sums(off, idx, xa, vol_a, ph.h, ph.dx)[0]
+    divr = op.support_sums(off, idx, r, xa, vol_a, ph.h, ph.dx)[0]
     rho = op.kernel_density(off, idx, r, np.concatenate([ps["m"], gh["m"]]), ph.h)
     sel = (ps["kind"] != WALL) & (divr > 2.9)
     return dist.sum((rho[sel] / ps["rho"][sel]).sum()) / max(dist.count(int(sel.sum())), 1)

@@ -22,23 +22,23 @@ def cube():
 
 def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
     x, off, idx, r, vol, centre = cube
-    corr = op.support_sums(off, idx, x, vol, H, DX)[2]
+    corr = op.support_sums(off, idx, r, x, vol, H, DX)[2]
     NO_WALLS = (np.zeros(len(x), np.bool_), np.zeros((len(x), 3)), np.zeros(len(x)), DX, np.full(len(x), 1.5))
     p = 3.0 * x[:, 0] - 2.0 * x[:, 1] + 0.5 * x[:, 2]
-    g = op.gradient(off, idx, x, p, vol, corr, H)
+    g = op.gradient(off, idx, r, x, p, vol, corr, H)
     # exact wherever the correction is on: inside, on faces and edges; corners (an
     # eighth of a support) fall back to the plain gradient
     on = ~np.all(np.isclose(corr, np.eye(3)), axis=(1, 2)) | centre
     assert on.sum() > 0.95 * len(x)
     assert np.allclose(g[on], [3.0, -2.0, 0.5], atol=1e-10)
     v = np.stack([2 * x[:, 0], -x[:, 1], 4 * x[:, 2] + x[:, 0]], axis=1)
-    grad = op.velocity_gradient(off, idx, x, v, vol, corr, H, *NO_WALLS)
+    grad = op.velocity_gradient(off, idx, r, x, v, vol, corr, H, *NO_WALLS)
     assert np.allclose(grad[on], [[2, 0, 0], [0, -1, 0], [1, 0, 4]], atol=1e-10)
     # uncorrected divergence: exact for linear v up to the lattice kernel-sum error
-    d = op.divergence(off, idx, x, v, vol, H, np.ones(len(x), dtype=np.bool_))
+    d = op.divergence(off, idx, r, x, v, vol, H, np.ones(len(x), dtype=np.bool_))
     assert np.allclose(d[centre], 5.0, rtol=0.03)
     # simple shear u = (gdot y, 0, 0): gdot = |gdot|
-    s = op.shear_rate(op.velocity_gradient(off, idx, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H, *NO_WALLS))
+    s = op.shear_rate(op.velocity_gradient(off, idx, r, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H, *NO_WALLS))
     assert np.allclose(s[on], 7.0, atol=1e-9)
 
 
@@ -50,7 +50,7 @@ def test_laplacian_of_a_quadratic_and_free_surface_marker(cube):
     row = np.repeat(np.arange(len(x)), np.diff(off))
     lap = -np.bincount(row, weights=c * (u[row] - u[idx]), minlength=len(x)) / vol
     assert np.allclose(lap[centre], 3.0, rtol=0.05)
-    divr = op.support_sums(off, idx, x, vol, H, DX)[0]
+    divr = op.support_sums(off, idx, r, x, vol, H, DX)[0]
     assert np.all(divr[centre] > 2.9)
     top_face = (x[:, 2] > 1.15) & (np.abs(x[:, 0] - 0.6) < 0.2) & (np.abs(x[:, 1] - 0.6) < 0.2)
     assert np.all(divr[top_face] < 2.2)
