@@ -149,11 +149,26 @@ def restrict_and_dots(agg, dinv, r, nc, t_off, t_row, t_val, deflate):
     if deflate:
         t0 = 2 + nc * k
         for a in range(nc):
-            for c in range(k):
-                acc = 0.0
+            if k == 3:
+                # the velocity's three components in one pass over the column
+                a0 = 0.0
+                a1 = 0.0
+                a2 = 0.0
                 for q in range(t_off[a], t_off[a + 1]):
-                    acc += t_val[q] * r[t_row[q], c]
-                out[t0 + a * k + c] = acc
+                    w = t_val[q]
+                    i = t_row[q]
+                    a0 += w * r[i, 0]
+                    a1 += w * r[i, 1]
+                    a2 += w * r[i, 2]
+                out[t0 + a * 3] = a0
+                out[t0 + a * 3 + 1] = a1
+                out[t0 + a * 3 + 2] = a2
+            else:
+                for c in range(k):
+                    acc = 0.0
+                    for q in range(t_off[a], t_off[a + 1]):
+                        acc += t_val[q] * r[t_row[q], c]
+                    out[t0 + a * k + c] = acc
     return out
 
 
