@@ -25,9 +25,11 @@ Costs: setting up builds AZ (the rows of A summed over each aggregate, about 8 p
 in one pass over the matrix, sums E = Z^T A Z over the ranks as a stencil over the
 cells around each aggregate (nc x 27 numbers when the cells are at least a kernel
 support wide) and factors it (sparse LU, which for an SPD matrix in a symmetric order is
-a Cholesky). Each application makes one sum over the ranks (of Z^T r, (AZ)^T D^{-1} r
-and the two inner products CG needs, so it costs no reduction of its own), one pass
-over AZ and two sparse triangular solves, about half a matvec in all.
+a Cholesky), and keeps (D^{-1} AZ)^T besides AZ. Each application makes one sum over the
+ranks (of Z^T r, (AZ)^T D^{-1} r and the two inner products CG needs, so it costs no
+reduction of its own), one pass over (D^{-1} AZ)^T and two sparse triangular solves,
+about half a matvec in all; on two ranks the factorisation and the triangular solves,
+which every rank makes whole, are about a tenth of a late slump step.
 """
 from __future__ import annotations
 
