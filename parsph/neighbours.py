@@ -384,8 +384,8 @@ def build_neighbours(x, radius, n_query, skip=None):
 
     Notes
     -----
-    Cell-linked list with cells of edge >= ``radius``, counting sort, and one
-    numba pass over the 27 neighbouring cells of each query (two passes, count
+    Cell-linked list with cells of edge >= ``radius / 2``, counting sort, and one
+    numba pass over the 5^3 neighbouring cells of each query (two passes, count
     and write, when the rows are longer than ``GUESS_PER_QUERY``). The expected
     cost is O(n * neighbours). See the module docstring for details.
 
