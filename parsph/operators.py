@@ -223,18 +223,22 @@ def laplacian_weights(offsets, indices, dist, vol, coef, h, harmonic):
     """
     out = np.empty(len(indices))
     n = len(offsets) - 1
-    e2 = EPS2 * h * h
     for i in range(n):
         for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            r2 = dist[k] * dist[k]
-            f = -f_wendland(np.sqrt(r2), h) * r2 / (r2 + e2)
-            if harmonic:
-                kk = 4.0 * coef[i] * coef[j] / (coef[i] + coef[j])
-            else:
-                kk = coef[i] + coef[j]
-            out[k] = vol[i] * vol[j] * kk * f
+            out[k] = _laplacian_pair(dist[k], vol, coef, i, indices[k], h, harmonic)
     return out
+
+
+@njit(cache=True, inline="always")
+def _laplacian_pair(r, vol, coef, i, j, h, harmonic):
+    """c_ij of :func:`laplacian_weights` for the pair (i, j) at distance ``r``."""
+    r2 = r * r
+    f = -f_wendland(np.sqrt(r2), h) * r2 / (r2 + EPS2 * h * h)
+    if harmonic:
+        kk = 4.0 * coef[i] * coef[j] / (coef[i] + coef[j])
+    else:
+        kk = coef[i] + coef[j]
+    return vol[i] * vol[j] * kk * f
 
 
 @njit(cache=True)
@@ -252,15 +256,11 @@ def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, nor
     fluid's viscous operator."""
     out = np.empty(len(indices))
     n = len(offsets) - 1
-    e2 = EPS2 * h * h
     for i in range(n):
         fluid = not is_wall[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            r2 = dist[k] * dist[k]
-            f = -f_wendland(np.sqrt(r2), h) * r2 / (r2 + e2)
-            kk = 4.0 * eta[i] * eta[j] / (eta[i] + eta[j])
-            w = factor * (vol[i] * vol[j] * kk * f)
+            w = factor * _laplacian_pair(dist[k], vol, eta, i, j, h, True)
             if fluid and is_wall[j]:
                 beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
                 w = w * (1.0 + beta) * 2.0 * eta[i] / (eta[i] + eta[j])
