@@ -225,20 +225,26 @@ def laplacian_weights(offsets, indices, dist, vol, coef, h, harmonic):
     n = len(offsets) - 1
     for i in range(n):
         for k in range(offsets[i], offsets[i + 1]):
-            out[k] = _laplacian_pair(dist[k], vol, coef, i, indices[k], h, harmonic)
+            j = indices[k]
+            out[k] = _laplacian_pair(dist[k], vol[i], vol[j], coef[i], coef[j], h, harmonic)
     return out
 
 
 @njit(cache=True, inline="always")
-def _laplacian_pair(r, vol, coef, i, j, h, harmonic):
-    """c_ij of :func:`laplacian_weights` for the pair (i, j) at distance ``r``."""
+def _laplacian_pair(r, vi, vj, ci, cj, h, harmonic):
+    """c_ij of :func:`laplacian_weights` for the pair (i, j) at distance ``r``, with
+    volumes ``vi``, ``vj`` and coefficients ``ci``, ``cj``. It takes scalars, not the
+    arrays and the indices: numba counted a reference to each array it passed in, in
+    every pair (an atomic increment and decrement of each, in the loop body of the
+    compiled code), which made :func:`laplacian_weights` four times slower (77 against
+    20 ms over 1.75 million pairs on one core)."""
     r2 = r * r
     f = -f_wendland(np.sqrt(r2), h) * r2 / (r2 + EPS2 * h * h)
     if harmonic:
-        kk = 4.0 * coef[i] * coef[j] / (coef[i] + coef[j])
+        kk = 4.0 * ci * cj / (ci + cj)
     else:
-        kk = coef[i] + coef[j]
-    return vol[i] * vol[j] * kk * f
+        kk = ci + cj
+    return vi * vj * kk * f
 
 
 @njit(cache=True)
@@ -260,7 +266,7 @@ def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, nor
         fluid = not is_wall[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            w = factor * _laplacian_pair(dist[k], vol, eta, i, j, h, True)
+            w = factor * _laplacian_pair(dist[k], vol[i], vol[j], eta[i], eta[j], h, True)
             if fluid and is_wall[j]:
                 beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
                 w = w * (1.0 + beta) * 2.0 * eta[i] / (eta[i] + eta[j])
