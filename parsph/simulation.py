@@ -114,13 +114,18 @@ def mean_interior_density(ps: ParticleSet, dist: Distributor, ph: Physics) -> fl
     support (div r > 2.9), relative to their reference density: a volume-drift gauge."""
     dist.build_halo(ps, 2 * ph.h)
     gh = dist.ghosts(ps, ["x", "m", "vol"])
-    xa = np.concatenate([ps["x"], gh["x"]])
-    off, idx, r = build_neighbours(xa, 2 * ph.h, len(ps))
-    vol_a = np.concatenate([ps["vol"], gh["vol"]])
+    # the rows of the mix alone, put first: the walls' rows are not needed, and with
+    # them (three quarters of a slump's particles, with their pairs among themselves)
+    # this search set the peak memory of a run
+    mix = ps["kind"] != WALL
+    order = np.concatenate([np.flatnonzero(mix), np.flatnonzero(~mix)])
+    xa = np.concatenate([ps["x"][order], gh["x"]])
+    off, idx, r = build_neighbours(xa, 2 * ph.h, int(mix.sum()))
+    vol_a = np.concatenate([ps["vol"][order], gh["vol"]])
     divr = op.support_sums(off, idx, r, xa, vol_a, ph.h, ph.dx)[0]
-    rho = op.kernel_density(off, idx, r, np.concatenate([ps["m"], gh["m"]]), ph.h)
-    sel = (ps["kind"] != WALL) & (divr > 2.9)
-    return dist.sum((rho[sel] / ps["rho"][sel]).sum()) / max(dist.count(int(sel.sum())), 1)
+    rho = op.kernel_density(off, idx, r, np.concatenate([ps["m"][order], gh["m"]]), ph.h)
+    sel = divr > 2.9
+    return dist.sum((rho[sel] / ps["rho"][mix][sel]).sum()) / max(dist.count(int(sel.sum())), 1)
 
 
 def fresh_state(cfg, comm: MPI.Comm, ph: Physics) -> RunState:
