@@ -58,3 +58,25 @@ def test_progress_text_gives_the_spread_and_its_growth_over_the_rest_window():
     assert slump.progress_text([], cfg) == ""
     cfg = load_config("lbox-mix1", [], spacing=0.02)
     assert lbox.progress_text([(1.0, (0.4123, 0.0734, 0.0593))], cfg) == "front 412 mm, H1 73 mm, H2 59 mm"
+
+
+def test_lbox_rest_needs_the_whole_window_still():
+    """The L-box is at rest when the front, H1 and H2 each stay within 0.5 mm over the
+    last 0.5 s (1 mm/s): a swing of H1 by 20 mm and back inside the window is not rest,
+    though its ends agree; a drift of 0.8 mm/s is rest, 1.2 mm/s is not."""
+    from parsph.cases import lbox
+    cfg = load_config("lbox-mix1", [], spacing=0.02)
+    t = np.arange(0.0, 3.001, 0.01)
+
+    def history(h1):
+        return [(ti, (0.7, hi, 0.055)) for ti, hi in zip(t, h1)]
+
+    still = np.full_like(t, 0.06)
+    assert lbox.at_rest(history(still), cfg) == pytest.approx(3.0)
+    swing = still + 0.02 * np.exp(-((t - 2.75) / 0.05) ** 2)
+    assert abs(swing[-1] - swing[-51]) < 1e-6
+    assert lbox.at_rest(history(swing), cfg) is None
+    assert lbox.at_rest(history(0.06 + 0.8e-3 * t), cfg) == pytest.approx(3.0)
+    assert lbox.at_rest(history(0.06 + 1.2e-3 * t), cfg) is None
+    # the window starts after the gate's lift (1 s): not at rest before 1.5 s
+    assert lbox.at_rest(history(still)[:140], cfg) is None

@@ -24,8 +24,9 @@ spacings of the trough's floor plus half a spacing, measured from the gate (x = 
 t200 and t400, the times from the start of the lift until the front reaches 200 and
 400 mm; H1, the depth of the mix just behind the gate (the mean over the width of the
 top of the mix over -2 dx < x < 0), H2 the same at the far end of the trough
-(L - 2 dx < x < L), and the passing ratio PL = H2 / H1; the mix is at rest once the
-front, H1 and H2 changed by less than 1 mm/s over the last 0.5 s after the lift.
+(L - 2 dx < x < L), and the passing ratio PL = H2 / H1; the mix is at rest once each
+of the front, H1 and H2 stayed within a range of less than 1 mm/s times the last 0.5 s
+(0.5 mm) over those 0.5 s, after the lift.
 """
 from __future__ import annotations
 
@@ -259,9 +260,12 @@ def at_rest(history, cfg) -> float | None:
     if t_end < cfg.geometry.gate_lift_time_s + REST_WINDOW_S:
         return None
     k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
-    t0, first = history[k]
-    span = max(t_end - t0, 1e-12)
-    rate = max(abs(a - b) for a, b in zip(last, first)) / span
+    span = max(t_end - history[k][0], 1e-12)
+    # the range over the window, not the change between its ends: H1 behind the gate
+    # can swing by 20 mm and back within it (dx = 10 mm, 13.4 to 13.9 s), and its ends
+    # alone then called that mix at rest
+    window = [h[1] for h in history[k:]]
+    rate = max(max(w[q] for w in window) - min(w[q] for w in window) for q in range(len(last))) / span
     return float(t_end) if rate < REST_RATE_M_S else None
 
 
