@@ -80,3 +80,21 @@ def test_lbox_rest_needs_the_whole_window_still():
     assert lbox.at_rest(history(0.06 + 1.2e-3 * t), cfg) is None
     # the window starts after the gate's lift (1 s): not at rest before 1.5 s
     assert lbox.at_rest(history(still)[:140], cfg) is None
+
+
+def test_lbox_window_heights_are_the_means_and_ranges_over_the_rest_window():
+    """H1 alternating 60 and 64 mm step by step over the last 0.5 s (after 100 mm
+    before it), H2 a steady 61 mm: means 62 and 61 mm, ranges 4 and 0 mm, PL 61/62,
+    where the last H1 alone (64 mm, or 60) would give 0.95 or 1.02."""
+    from parsph.cases import lbox
+    t = np.round(np.arange(0.0, 3.001, 0.01), 10)
+    h1 = np.where(t < 2.5 - 1e-9, 0.1, np.where(np.arange(len(t)) % 2 == 0, 0.060, 0.064))
+    history = [(ti, (0.7, a, 0.061)) for ti, a in zip(t, h1)]
+    w = lbox.window_heights(history)
+    inside = t >= 2.5 - 1e-9
+    assert w["h1_window_mean_m"] == pytest.approx(h1[inside].mean(), rel=1e-12)
+    assert w["h1_window_mean_m"] == pytest.approx(0.062, abs=1e-4)
+    assert w["h2_window_mean_m"] == pytest.approx(0.061, rel=1e-12)
+    assert w["h1_window_range_m"] == pytest.approx(0.004, rel=1e-9)
+    assert w["h2_window_range_m"] == 0.0
+    assert w["passing_ratio_window_mean"] == pytest.approx(0.061 / w["h1_window_mean_m"], rel=1e-12)

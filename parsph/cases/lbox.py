@@ -24,7 +24,8 @@ spacings of the trough's floor plus half a spacing, measured from the gate (x = 
 t200 and t400, the times from the start of the lift until the front reaches 200 and
 400 mm; H1, the depth of the mix just behind the gate (the mean over the width of the
 top of the mix over -2 dx < x < 0), H2 the same at the far end of the trough
-(L - 2 dx < x < L), and the passing ratio PL = H2 / H1; the mix is at rest once each
+(L - 2 dx < x < L), and the passing ratio PL = H2 / H1, at the end and as the means
+over the last 0.5 s (:func:`window_heights`); the mix is at rest once each
 of the front, H1 and H2 stayed within a range of less than 1 mm/s times the last 0.5 s
 (0.5 mm) over those 0.5 s, after the lift.
 """
@@ -269,6 +270,22 @@ def at_rest(history, cfg) -> float | None:
     return float(t_end) if rate < REST_RATE_M_S else None
 
 
+def window_heights(history) -> dict:
+    """H1 and H2 over the last REST_WINDOW_S of ``history``: their means, their ranges
+    (largest minus smallest, m) and the passing ratio of the means. A mix that creeps
+    swings H1 by some millimetres within the window (a particle or two at the top of a
+    column behind the gate: at dx = 10 mm, 3 to 11 mm from 13 to 20 s), so the last
+    value alone can give H2 / H1 above 1 where the means give 0.98."""
+    t_end = history[-1][0]
+    k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
+    w = np.array([h[1][1:] for h in history[k:]], dtype=float)
+    h1, h2 = w.mean(axis=0)
+    r1, r2 = w.max(axis=0) - w.min(axis=0)
+    return {"h1_window_mean_m": float(h1), "h2_window_mean_m": float(h2),
+            "h1_window_range_m": float(r1), "h2_window_range_m": float(r2),
+            "passing_ratio_window_mean": float(h2 / h1) if h1 > 0 else float("nan")}
+
+
 def done(history, cfg) -> bool:
     """The run may stop: the mix is at rest."""
     return at_rest(history, cfg) is not None
@@ -313,6 +330,7 @@ def metrics(ps, dist, cfg, history) -> dict:
         rest = at_rest(history, cfg)
         out["time_to_rest_s"] = rest if rest is not None else float("nan")
         out["at_rest"] = rest is not None
+        out.update(window_heights(history))
         keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), 400)).astype(int))
         out["front_history"] = [[float(t[i]), float(fr[i])] for i in keep]
         hs = [(0.0, 0.0)] + [h[1][1:] for h in history]
