@@ -263,8 +263,8 @@ def at_rest(history, cfg) -> float | None:
     k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
     span = max(t_end - history[k][0], 1e-12)
     # the range over the window, not the change between its ends: H1 behind the gate
-    # can swing by 20 mm and back within it (dx = 10 mm, 13.4 to 13.9 s), and its ends
-    # alone then called that mix at rest
+    # swings by 10 to 25 mm and back within such windows (dx = 10 mm, 12.4 to 13.9 s),
+    # and the ends alone called that mix at rest at 13.88 s
     window = [h[1] for h in history[k:]]
     rate = max(max(w[q] for w in window) - min(w[q] for w in window) for q in range(len(last))) / span
     return float(t_end) if rate < REST_RATE_M_S else None
@@ -274,8 +274,9 @@ def window_heights(history) -> dict:
     """H1 and H2 over the last REST_WINDOW_S of ``history``: their means, their ranges
     (largest minus smallest, m) and the passing ratio of the means. A mix that creeps
     swings H1 by some millimetres within the window (a particle or two at the top of a
-    column behind the gate: at dx = 10 mm, 3 to 11 mm from 13 to 20 s), so the last
-    value alone can give H2 / H1 above 1 where the means give 0.98."""
+    column behind the gate: at dx = 10 mm, 3 to 14 mm from 13 to 20 s), so the last
+    value alone can give H2 / H1 above 1 (1.11 there at 20 s, where the means give
+    0.97)."""
     t_end = history[-1][0]
     k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
     w = np.array([h[1][1:] for h in history[k:]], dtype=float)
