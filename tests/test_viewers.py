@@ -83,6 +83,10 @@ def test_xdmf_avoids_the_three_paraview_traps(run_dir):
         assert names[0] == names[1] and {"p", "v", "kind", "eta", "gdot", "group"} <= set(names[0])
 
 
+#: tries of pvpython when it aborts on its X connection (test_paraview_opens_xdmf_and_pvd)
+PVPYTHON_ATTEMPTS = 10
+
+
 def test_paraview_opens_xdmf_and_pvd(run_dir, tmp_path):
     """ParaView 5.11's pvpython opens the XDMF series with its default reader
     (Xdmf3ReaderS) and the .pvd (PVDReader): 3 time steps, 16,112 points with one vertex
@@ -92,9 +96,17 @@ def test_paraview_opens_xdmf_and_pvd(run_dir, tmp_path):
     pvpython, xvfb = shutil.which("pvpython"), shutil.which("xvfb-run")
     assert pvpython and xvfb, "pvpython or xvfb-run missing: scripts/setup installs " \
                               "paraview python3-paraview xvfb xauth"
-    r = run_command([xvfb, "-a", pvpython, str(HERE / "paraview" / "open_outputs.py"), str(run_dir),
-                     str(tmp_path)], timeout=300)
-    assert r.returncode == 0 and "opened" in r.stdout, (r.returncode, r.stdout, r.stderr)
+    # Debian's pvpython under xvfb-run aborts now and then as it opens its window:
+    # "vtkXOpenGLRenderWindow: bad X server connection" (XOpenDisplay failing on a live
+    # Xvfb; 11 of 22 back-to-back runs here, 2026-12-17). That is the X
+    # connection, not our files: such an abort alone is tried again, each time with a
+    # fresh server
+    for attempt in range(PVPYTHON_ATTEMPTS):
+        r = run_command([xvfb, "-a", pvpython, str(HERE / "paraview" / "open_outputs.py"), str(run_dir),
+                         str(tmp_path)], timeout=300)
+        if not (r.returncode != 0 and "bad X server connection" in r.stderr):
+            break
+    assert r.returncode == 0 and "opened" in r.stdout, (attempt + 1, r.returncode, r.stdout, r.stderr)
     rep = json.loads((tmp_path / "report.json").read_text())
     arr = np.load(tmp_path / "arrays.npz")
     snaps = [h5(p) for p in snapshots(run_dir)]
