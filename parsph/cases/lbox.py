@@ -253,21 +253,25 @@ def history(ps, dist, cfg):
     return (front_m(ps, dist, cfg), *heights(ps, dist, cfg))
 
 
+def _window(history) -> tuple[float, np.ndarray]:
+    """The last REST_WINDOW_S of ``history``: its span, s, and its (front, H1, H2)
+    rows, m."""
+    t_end = history[-1][0]
+    # called every step: look up the start of the window, not the whole series
+    k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
+    return t_end - history[k][0], np.array([h[1] for h in history[k:]], dtype=float)
+
+
 def at_rest(history, cfg) -> float | None:
     """The time at which the front, H1 and H2 came to rest (module docstring), or None."""
-    if not history:
+    if not history or history[-1][0] < cfg.geometry.gate_lift_time_s + REST_WINDOW_S:
         return None
-    t_end, last = history[-1]
-    if t_end < cfg.geometry.gate_lift_time_s + REST_WINDOW_S:
-        return None
-    k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
-    span = max(t_end - history[k][0], 1e-12)
+    span, w = _window(history)
     # the range over the window, not the change between its ends: H1 behind the gate
     # swings by 10 to 25 mm and back within such windows (dx = 10 mm, 12.4 to 13.9 s),
     # and the ends alone called that mix at rest at 13.88 s
-    window = [h[1] for h in history[k:]]
-    rate = max(max(w[q] for w in window) - min(w[q] for w in window) for q in range(len(last))) / span
-    return float(t_end) if rate < REST_RATE_M_S else None
+    rate = (w.max(axis=0) - w.min(axis=0)).max() / max(span, 1e-12)
+    return float(history[-1][0]) if rate < REST_RATE_M_S else None
 
 
 def window_heights(history) -> dict:
@@ -277,9 +281,7 @@ def window_heights(history) -> dict:
     column behind the gate: at dx = 10 mm, 3 to 14 mm from 13 to 20 s), so the last
     value alone can give H2 / H1 above 1 (1.11 there at 20 s, where the means give
     0.97)."""
-    t_end = history[-1][0]
-    k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
-    w = np.array([h[1][1:] for h in history[k:]], dtype=float)
+    w = _window(history)[1][:, 1:]
     h1, h2 = w.mean(axis=0)
     r1, r2 = w.max(axis=0) - w.min(axis=0)
     return {"h1_window_mean_m": float(h1), "h2_window_mean_m": float(h2),
