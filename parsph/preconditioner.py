@@ -24,9 +24,9 @@ Measured on the slump (23,656 mix particles, a pressure system of step 5 solved 
 Costs: setting up builds AZ (the rows of A summed over each aggregate, about 8 per row)
 in one pass over the matrix, sums E = Z^T A Z over the ranks as a stencil over the
 cells around each aggregate (nc x 27 numbers when the cells are at least a kernel
-support wide) and factors it (sparse LU, which for an SPD matrix in a symmetric order is
-a Cholesky), and keeps (D^{-1} AZ)^T besides AZ. Each application makes one sum over the
-ranks (of Z^T r, (AZ)^T D^{-1} r and the two inner products CG needs, so it costs no
+support wide) and factors it (:class:`CoarseFactor`, a supernodal sparse Cholesky),
+and keeps (D^{-1} AZ)^T besides AZ. Each application makes one sum over the ranks (of
+Z^T r, (AZ)^T D^{-1} r and the two inner products CG needs, so it costs no
 reduction of its own), one pass over (D^{-1} AZ)^T and two sparse triangular solves,
 about half a matvec in all; on two ranks the factorisation and the triangular solves,
 which every rank makes whole, are about a tenth of a late slump step.
@@ -36,6 +36,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
+from cvxopt import cholmod as _cholmod
+from cvxopt import matrix as _cvx_matrix
+from cvxopt import spmatrix as _cvx_spmatrix
 from numba import njit
 
 #: the preconditioners a solve can use (``solver.preconditioner``)
@@ -309,6 +312,41 @@ def coarse_operator(stencil, neighbour):
     return scipy.sparse.csc_matrix((data, indices, indptr), shape=(nc, nc))
 
 
+class CoarseFactor:
+    r"""E^{-1} of an SPD coarse matrix E (scipy sparse), factored once and applied in
+    every CG iteration: :math:`E = P^T L L^T P` by CHOLMOD's supernodal Cholesky (Chen,
+    Davis, Hager & Rajamanickam 2008, ACM TOMS 35:22; through cvxopt) on E's lower
+    triangle, in its AMD order. On the slump's coarse matrices (nc 1,050 to 1,567) it
+    factors in 3.3 to 5.6 ms against 6 to 11 ms for SuperLU's LU in the MMD order of
+    A^T + A, and solves in 0.16 against 0.21 ms (k = 1); its L holds 16 to 23% more
+    entries (zeros padded into dense supernodes), worked on as dense blocks. Should E
+    not be positive definite in floating point (CHOLMOD meets a non-positive pivot), it
+    falls back to SuperLU's LU without pivoting, as before. Every rank holds the same E,
+    so every rank's factor is the same."""
+
+    def __init__(self, e):
+        self.n = e.shape[0]
+        low = scipy.sparse.tril(e, format="coo")
+        a = _cvx_spmatrix(low.data, low.row.astype(np.int64), low.col.astype(np.int64), (self.n, self.n))
+        self.lu = None
+        self.factor = _cholmod.symbolic(a, uplo="L")
+        try:
+            _cholmod.numeric(a, self.factor)
+        except ArithmeticError:
+            self.factor = None
+            # no pivoting, a symmetric fill-reducing order
+            self.lu = scipy.sparse.linalg.splu(e.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                               options={"SymmetricMode": True})
+
+    def solve(self, rhs):
+        """E^{-1} rhs for ``rhs`` of shape (nc,) or (nc, k)."""
+        if self.lu is not None:
+            return self.lu.solve(rhs).reshape(rhs.shape)
+        b = _cvx_matrix(np.asfortranarray(rhs.reshape(self.n, -1), dtype=np.float64))
+        _cholmod.solve(self.factor, b)
+        return np.array(b).reshape(rhs.shape)
+
+
 def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
     """The inverse preconditioner for :func:`decomposition.cg.cg` of the system of
     :mod:`parsph.csr` given by its full neighbour lists and pair weights,
@@ -337,23 +375,21 @@ def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
     reach = int(np.ceil(reach_m / cell * (1 + 1e-9)))
     neighbour = neighbour_table(cell_ijk, number, shape, reach)
     az, e, dropped = coarse_rows(*lists, diag, agg_a, cell_keys(agg_a, cell_ijk), neighbour, reach)
-    e = coarse_operator(dist.sum(e.ravel()).reshape(e.shape), neighbour)
-    # E is SPD: no pivoting, a symmetric fill-reducing order
-    lu = scipy.sparse.linalg.splu(e, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                  options={"SymmetricMode": True})
+    coarse = CoarseFactor(coarse_operator(dist.sum(e.ravel()).reshape(e.shape), neighbour))
     deflate = dist.count(dropped) == 0
     # the known rows of AZ are empty: its rows of the unknowns alone
     az_off, az_col, az_val = az
     az = (np.concatenate(([0], az_off[rows + 1])), az_col, az_val)
-    return TwoLevel(dist, dinv, agg[rows], nc, lu, az, scaled_transpose(*az, dinv, nc), deflate)
+    return TwoLevel(dist, dinv, agg[rows], nc, coarse, az, scaled_transpose(*az, dinv, nc), deflate)
 
 
 class TwoLevel:
-    """The two-level preconditioner (module docstring) with E factored: A-DEF2 with
+    """The two-level preconditioner (module docstring) with E factored (``coarse``, a
+    :class:`CoarseFactor`): A-DEF2 with
     ``deflate`` (and then the CG start is corrected, :meth:`start`), else AD."""
 
-    def __init__(self, dist, dinv, agg, nc, lu, az, az_t, deflate):
-        self.dist, self.dinv, self.agg, self.nc, self.lu = dist, dinv, agg, nc, lu
+    def __init__(self, dist, dinv, agg, nc, coarse, az, az_t, deflate):
+        self.dist, self.dinv, self.agg, self.nc, self.coarse = dist, dinv, agg, nc, coarse
         self.az, self.az_t, self.deflate = az, az_t, deflate
 
     def fused(self, r):
@@ -365,7 +401,7 @@ class TwoLevel:
         g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc, *self.az_t, self.deflate))
         s = g[2:2 + self.nc * k].reshape(self.nc, k)
         rhs = s - g[2 + self.nc * k:].reshape(self.nc, k) if self.deflate else s
-        u = self.lu.solve(rhs).reshape(rhs.shape)
+        u = self.coarse.solve(rhs)
         z = jacobi_plus_prolong(self.dinv, r2, self.agg, u).reshape(r.shape)
         return z, float(g[0]), float(g[1] + np.vdot(s, u))
 
@@ -377,7 +413,7 @@ class TwoLevel:
         x2, r2 = (x[:, None], r[:, None]) if r.ndim == 1 else (x, r)
         zero = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         g = self.dist.sum(restrict_and_dots(self.agg, self.dinv, r2, self.nc, *zero, False))
-        u = self.lu.solve(g[2:].reshape(self.nc, r2.shape[1])).reshape(self.nc, r2.shape[1])
+        u = self.coarse.solve(g[2:].reshape(self.nc, r2.shape[1]))
         coarse_start(x2, r2, self.agg, *self.az, u)
         return x, r
 

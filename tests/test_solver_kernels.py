@@ -137,6 +137,30 @@ def test_two_level_preconditioner_against_its_definition(system):
     assert np.abs(z.T @ rs).max() < 1e-10 * np.abs(b).max()
 
 
+@pytest.mark.parametrize("definite", [True, False])
+def test_coarse_factor_against_a_dense_solve(definite):
+    """CoarseFactor's E^{-1} rhs (Cholesky, or the LU it falls back to where E is not
+    positive definite) equals a dense solve, for one and for three right-hand sides."""
+    rng = np.random.default_rng(5)
+    n = 60
+    # a 1-D Laplacian plus a random symmetric sparse coupling: SPD, or shifted past it
+    b = scipy.sparse.random(n, n, density=0.05, random_state=6)
+    e = scipy.sparse.diags([-1.0, 2.5, -1.0], [-1, 0, 1], shape=(n, n)) + 0.1 * (b + b.T)
+    if not definite:
+        e = e - 3.0 * scipy.sparse.eye(n)
+    e = scipy.sparse.csc_matrix(e)
+    ev = np.linalg.eigvalsh(e.toarray())
+    assert (ev.min() > 0) == definite
+    f = pc.CoarseFactor(e)
+    assert (f.lu is None) == definite
+    for shape in [(n,), (n, 3)]:
+        rhs = rng.normal(size=shape)
+        want = np.linalg.solve(e.toarray(), rhs)
+        got = f.solve(rhs)
+        assert got.shape == shape
+        assert np.allclose(got, want, rtol=1e-10, atol=1e-11 * np.abs(want).max())
+
+
 def test_cg_two_level_against_direct_solve(system):
     """A Poisson problem (p = 0 on a layer of known rows at the top): CG with the
     two-level preconditioner and with Jacobi give the direct solution; the two-level
