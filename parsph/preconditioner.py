@@ -28,8 +28,11 @@ support wide) and factors it (:class:`CoarseFactor`, a supernodal sparse Cholesk
 and keeps (D^{-1} AZ)^T besides AZ. Each application makes one sum over the ranks (of
 Z^T r, (AZ)^T D^{-1} r and the two inner products CG needs, so it costs no
 reduction of its own), one pass over (D^{-1} AZ)^T and two sparse triangular solves,
-about half a matvec in all; on two ranks the factorisation and the triangular solves,
-which every rank makes whole, are about a tenth of a late slump step.
+about half a matvec in all. Every rank makes the factorisation and the triangular solves
+whole; with SuperLU's LU they were about a tenth of a late slump step on two ranks, and
+CHOLMOD's Cholesky (:class:`CoarseFactor`) takes about 40% less. Splitting them over the
+ranks (a Schur complement on the aggregates two ranks share) does not pay at this size:
+those are a quarter of E on two ranks (README, performance).
 """
 from __future__ import annotations
 
