@@ -319,7 +319,7 @@ class CoarseFactor:
     r"""E^{-1} of an SPD coarse matrix E (scipy sparse), factored once and applied in
     every CG iteration: :math:`E = P^T L L^T P` by CHOLMOD's supernodal Cholesky (Chen,
     Davis, Hager & Rajamanickam 2008, ACM TOMS 35:22; through cvxopt) on E's lower
-    triangle, in its AMD order. On the slump's coarse matrices (nc 1,050 to 1,567) it
+    triangle, in CHOLMOD's own fill-reducing order. On the slump's coarse matrices (nc 1,050 to 1,567) it
     factors in 3.3 to 5.6 ms against 6 to 11 ms for SuperLU's LU in the MMD order of
     A^T + A, and solves in 0.16 against 0.21 ms (k = 1); its L holds 16 to 23% more
     entries (zeros padded into dense supernodes), worked on as dense blocks. Should E
