@@ -52,10 +52,11 @@ PRECONDITIONERS = ("two-level", "jacobi")
 #: support (2.6 dx) the stencil of E grows from 27 to 125 cells and its setup costs more
 #: than the iterations it saves
 COARSE_CELL_DX = 3.0
-#: most coarse unknowns: beyond, the cells grow by CELL_GROWTH. The sparse LU of E costs
-#: about nc^2 (10 ms at nc = 1581, 108 ms at 4848, 350 ms at 6500, one core) and is made
-#: once per solve; a coarser space costs iterations instead (24 per pressure solve with
-#: cells of 3 dx, 31 with 4 dx, 38 with 5 dx on the slump)
+#: most coarse unknowns: beyond, the cells grow by CELL_GROWTH. The factorisation of E
+#: costs about nc^2 (SuperLU's LU: 10 ms at nc = 1581, 108 ms at 4848, 350 ms at 6500,
+#: one core; CHOLMOD's Cholesky about half of it at nc ~ 1,500) and is made once per
+#: solve; a coarser space costs iterations instead (24 per pressure solve with cells of
+#: 3 dx, 31 with 4 dx, 38 with 5 dx on the slump)
 COARSE_MAX = 3000
 CELL_GROWTH = 1.1
 
