@@ -30,9 +30,10 @@ Z^T r, (AZ)^T D^{-1} r and the two inner products CG needs, so it costs no
 reduction of its own), one pass over (D^{-1} AZ)^T and two sparse triangular solves,
 about half a matvec in all. Every rank makes the factorisation and the triangular solves
 whole; with SuperLU's LU they were about a tenth of a late slump step on two ranks, and
-CHOLMOD's Cholesky (:class:`CoarseFactor`) takes about 40% less. Splitting them over the
-ranks (a Schur complement on the aggregates two ranks share) does not pay at this size:
-those are a quarter of E on two ranks (README, performance).
+CHOLMOD's Cholesky (:class:`CoarseFactor`) takes about a third less (12.2 s against 18.8
+s for the factorisations and solves of Mix 1's first 2.5 s on one rank). Splitting them
+over the ranks (a Schur complement on the aggregates two ranks share) does not pay at
+this size: those are a quarter of E on two ranks (README, performance).
 """
 from __future__ import annotations
 
@@ -320,8 +321,8 @@ class CoarseFactor:
     r"""E^{-1} of an SPD coarse matrix E (scipy sparse), factored once and applied in
     every CG iteration: :math:`E = P^T L L^T P` by CHOLMOD's supernodal Cholesky (Chen,
     Davis, Hager & Rajamanickam 2008, ACM TOMS 35:22; through cvxopt) on E's lower
-    triangle, in CHOLMOD's own fill-reducing order. On the slump's coarse matrices (nc 1,050 to 1,567) it
-    factors in 3.3 to 5.6 ms against 6 to 11 ms for SuperLU's LU in the MMD order of
+    triangle, in CHOLMOD's own fill-reducing order. On the slump's coarse matrices (nc
+    1,050 to 1,567) it factors in 3.3 to 5.6 ms against 6 to 11 ms for SuperLU's LU in the MMD order of
     A^T + A, and solves in 0.16 against 0.21 ms (k = 1); its L holds 16 to 23% more
     entries (zeros padded into dense supernodes), worked on as dense blocks. Should E
     not be positive definite in floating point (CHOLMOD meets a non-positive pivot), it
@@ -389,8 +390,8 @@ def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
 
 class TwoLevel:
     """The two-level preconditioner (module docstring) with E factored (``coarse``, a
-    :class:`CoarseFactor`): A-DEF2 with
-    ``deflate`` (and then the CG start is corrected, :meth:`start`), else AD."""
+    :class:`CoarseFactor`): A-DEF2 with ``deflate`` (and then the CG start is corrected,
+    :meth:`start`), else AD."""
 
     def __init__(self, dist, dinv, agg, nc, coarse, az, az_t, deflate):
         self.dist, self.dinv, self.agg, self.nc, self.coarse = dist, dinv, agg, nc, coarse
