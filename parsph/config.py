@@ -368,6 +368,9 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.incremental_projection", bool, True, "",
           "the viscous predictor carries the last step's pressure gradient and the projection "
           "adds the change of the pressure (false: the predictor sees the body force alone)"),
+    Param("solver.rheology_from_prediction", bool, True, "",
+          "the apparent viscosity from the strain rate of the last step's viscous prediction "
+          "(false: of its projected velocity, whose particle-scale noise yields a resting plug)"),
     Param("solver.free_surface_hysteresis", float, 0.15, "",
           "band of div r about the free-surface threshold within which a particle keeps its "
           "side (0: none)", min=0.0, max=0.5),
@@ -1303,8 +1306,12 @@ def _check_slump(cfg: Any) -> str | None:
 
 #: the slump's body-force limit on the time step, dt <= C sqrt(h/g): the viscous mix
 #: falls slowly (the general 0.05 keeps a water column's volume; here it would take
-#: 2 ms steps at 12 mm where the CFL limit allows 10 ms)
-SLUMP_BODY_FORCE_DT = 0.25
+#: 2 ms steps at 12 mm where the CFL limit allows 10 ms). 0.35 makes 10 ms steps at
+#: the paper's spacing, the default solver.dt_max_s. With the strain rate from the viscous
+#: prediction (solver.rheology_from_prediction) the Roussel & Coussot spread of 200 Pa
+#: comes to rest with it, and with 0.4; with 0.5 it rests at 2 s, then creeps again
+#: from 2.7 s (README, Performance). 0.25 before
+SLUMP_BODY_FORCE_DT = 0.35
 
 
 def _slump_geometry() -> list[Param]:

@@ -4,8 +4,9 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
 
 1. neighbours: halo of width 2h, CSR neighbour lists of owned + ghost particles, free
    surface from div r (Lee et al. 2008);
-2. rheology: shear rate from the corrected velocity gradient, apparent Bingham
-   viscosity (:mod:`parsph.rheology`);
+2. rheology: shear rate from the corrected velocity gradient of the last step's
+   viscous prediction :math:`u^*` (``solver.rheology_from_prediction``; of :math:`u^n`
+   without it), apparent Bingham viscosity (:mod:`parsph.rheology`);
 3. viscous predictor, implicit, incremental (van Kan 1986):
    :math:`\rho (u^* - u^n)/\Delta t = \nabla\cdot(\eta\nabla u^*) + \rho g - \nabla p^n`,
    written as the SPD system
@@ -63,8 +64,12 @@ FULL_SUPPORT = 2.8
 #: particles; p = 0 is imposed there (0: on the particles themselves)
 SURFACE_OFFSET = 0.5
 
+#: the field that holds each particle's velocity from the last step's viscous prediction
+#: (m/s), the one its strain rate is taken from (``solver.rheology_from_prediction``)
+PREDICTED = "v_pred"
 #: the fields a ghost needs for every pass of a step
-GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta", "wall_normal", "wall_depth", "wall_slip"]
+GHOST_FIELDS = ["x", "v", PREDICTED, "vol", "rho", "m", "kind", "eta", "wall_normal", "wall_depth",
+                "wall_slip"]
 #: the most repeated pressure solves per step that release walls under suction
 DETACH_PASSES = 3
 #: the cap on d_wall / d_fluid in the no-slip extrapolation (Morris et al. 1997)
@@ -101,6 +106,7 @@ class Physics:
     body_force_dt: float = 0.05  # C of dt <= C sqrt(h/|g|)
     preconditioner: str = "two-level"  # of both CG solves (parsph.preconditioner)
     incremental_projection: bool = True  # the predictor carries the last pressure gradient
+    rheology_from_prediction: bool = True  # gdot from the last viscous prediction, not u^n
     free_surface_hysteresis: float = 0.15  # band of div r within which a particle keeps its side
 
 
@@ -236,6 +242,9 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     time of each phase."""
     tm = PhaseTimer() if timer is None else timer
     tm.start()
+    if PREDICTED not in ps:
+        # a fresh set, or a checkpoint written before the field: no prediction yet
+        ps[PREDICTED] = ps["v"].copy()
     active = active_particles(ps, dist, 2.0 * ph.h)
     idle = None
     if not dist.count(int(active.sum())) == dist.count(len(ps)):
@@ -310,7 +319,17 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         gp_old = op.gradient(off, idx, r_ij, xa, p_old, vol_a, corr, h)
         gp_old[wall] = 0.0
         accel -= gp_old / ps["rho"][:, None]
-    u_a, v_star, vis_iters = v_a, ps["v"], 0
+    # the strain rate of the last prediction, not of u^n: the projection's correction
+    # dt grad(p^{n+1} - p^n)/rho carries a particle-scale noise that the viscous solve
+    # never sees. At rest (Roussel & Coussot, 200 Pa, the paper's spacing, a body-force
+    # factor of 0.5) it shears u^n at a median 0.1 to 0.5/s, which yields a plug that
+    # stands exactly at its yield stress, and the spread creeps on at 8 to 10 mm/s; from
+    # the prediction it comes to rest (walls keep their prescribed velocity)
+    u_a = v_a
+    if ph.rheology_from_prediction:
+        u_a = np.where((kind_a == WALL)[:, None], v_a,
+                       np.concatenate([ps[PREDICTED], gh[PREDICTED]]))
+    v_star, vis_iters = ps["v"], 0
     for sweep in range(ph.picard_iterations):
         grad = op.velocity_gradient(off, idx, r_ij, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
                                     depth_a, ph.dx, beta_a)
@@ -328,6 +347,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
                 break
             u_a = np.concatenate([v_star, dist.refresh(v_star)])
     ps["gdot"], ps["eta"] = gdot, eta
+    ps[PREDICTED] = v_star
     if gp_old is not None:
         # the prediction without the last pressure gradient: the projection below then
         # solves for the whole new pressure with its boundary conditions as they stand,

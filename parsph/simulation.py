@@ -51,6 +51,7 @@ def physics_from_config(cfg) -> Physics:
         body_force_dt=s.body_force_dt,
         preconditioner=s.preconditioner,
         incremental_projection=s.incremental_projection,
+        rheology_from_prediction=s.rheology_from_prediction,
         free_surface_hysteresis=s.free_surface_hysteresis,
     )
 

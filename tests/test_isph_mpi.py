@@ -60,7 +60,12 @@ def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     Not the pressure iterations of the closed periodic channel: its flow is parallel,
     so the right-hand side of its pressure equation (fixed up to a constant) is rounding
     noise, and the count of a solve of noise to 1e-10 is noise too (measured: 48 against
-    30 iterations at step 9 of 12 on 1 and 2 ranks, with the pressures equal to 2e-10)."""
+    30 iterations at step 9 of 12 on 1 and 2 ranks, with the pressures equal to 2e-10).
+    Its viscous count within 15% only: its plug forms (from the strain rate of the
+    prediction, eta 30 to 1.5e6 Pa s), and a solve of that contrast to 1e-10 ends near
+    the accuracy rounding allows it, where a few more iterations may pass (measured: 24
+    against 17 at steps 11 and 12 on 2 ranks, the viscosities equal to 1e-10 and the
+    velocities to 2.5e-11; 3 and 4 ranks stayed within one on average)."""
     args = ["solver.max_steps=12", *EXACT, *sets]
     one, f1 = _run(tmp_path, "one", 1, case, *args)
     many, fn = _run(tmp_path, "many", nprocs, case, *args)
@@ -69,7 +74,8 @@ def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     if case != "poiseuille-bingham":
         solves.append("pressure_cg_iterations_mean")
     for k in solves:
-        assert abs(many[k] - one[k]) <= 1.0, (k, many[k], one[k])
+        slack = 0.15 * one[k] if case == "poiseuille-bingham" else 1.0
+        assert abs(many[k] - one[k]) <= slack, (k, many[k], one[k])
     for k in ("x", "v", "p"):
         a, b = f1[k][()], fn[k][()]
         err = np.abs(a - b).max() / np.abs(a).max()
