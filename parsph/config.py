@@ -368,9 +368,10 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.incremental_projection", bool, True, "",
           "the viscous predictor carries the last step's pressure gradient and the projection "
           "adds the change of the pressure (false: the predictor sees the body force alone)"),
-    Param("solver.rheology_from_prediction", bool, True, "",
+    Param("solver.rheology_from_prediction", bool, False, "",
           "the apparent viscosity from the strain rate of the last step's viscous prediction "
-          "(false: of its projected velocity, whose particle-scale noise yields a resting plug)"),
+          "instead of its projected velocity, whose particle-scale noise yields a resting plug "
+          "(experimental: README, Performance)"),
     Param("solver.free_surface_hysteresis", float, 0.15, "",
           "band of div r about the free-surface threshold within which a particle keeps its "
           "side (0: none)", min=0.0, max=0.5),
@@ -1306,12 +1307,11 @@ def _check_slump(cfg: Any) -> str | None:
 
 #: the slump's body-force limit on the time step, dt <= C sqrt(h/g): the viscous mix
 #: falls slowly (the general 0.05 keeps a water column's volume; here it would take
-#: 2 ms steps at 12 mm where the CFL limit allows 10 ms). 0.35 makes 10 ms steps at
-#: the paper's spacing, the default solver.dt_max_s. With the strain rate from the viscous
-#: prediction (solver.rheology_from_prediction) the Roussel & Coussot spread of 200 Pa
-#: comes to rest with it, and with 0.4; with 0.5 it rests at 2 s, then creeps again
-#: from 2.7 s (README, Performance). 0.25 before
-SLUMP_BODY_FORCE_DT = 0.35
+#: 2 ms steps at 12 mm where the CFL limit allows 10 ms). With the strain rate from the
+#: viscous prediction (solver.rheology_from_prediction) the Roussel & Coussot spread of
+#: 200 Pa rests with 0.35 and 0.4 too, and Mix 1's 20 s take 595 s with 0.35, but a
+#: fibre end of Mix 2 went through the plate at 15.7 s with it (README, Performance)
+SLUMP_BODY_FORCE_DT = 0.25
 
 
 def _slump_geometry() -> list[Param]:

@@ -4,9 +4,9 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
 
 1. neighbours: halo of width 2h, CSR neighbour lists of owned + ghost particles, free
    surface from div r (Lee et al. 2008);
-2. rheology: shear rate from the corrected velocity gradient of the last step's
-   viscous prediction :math:`u^*` (``solver.rheology_from_prediction``; of :math:`u^n`
-   without it), apparent Bingham viscosity (:mod:`parsph.rheology`);
+2. rheology: shear rate from the corrected velocity gradient of :math:`u^n` (of the last
+   step's viscous prediction :math:`u^*` with ``solver.rheology_from_prediction``),
+   apparent Bingham viscosity (:mod:`parsph.rheology`);
 3. viscous predictor, implicit, incremental (van Kan 1986):
    :math:`\rho (u^* - u^n)/\Delta t = \nabla\cdot(\eta\nabla u^*) + \rho g - \nabla p^n`,
    written as the SPD system
@@ -67,9 +67,9 @@ SURFACE_OFFSET = 0.5
 #: the field that holds each particle's velocity from the last step's viscous prediction
 #: (m/s), the one its strain rate is taken from (``solver.rheology_from_prediction``)
 PREDICTED = "v_pred"
-#: the fields a ghost needs for every pass of a step
-GHOST_FIELDS = ["x", "v", PREDICTED, "vol", "rho", "m", "kind", "eta", "wall_normal", "wall_depth",
-                "wall_slip"]
+#: the fields a ghost needs for every pass of a step (and PREDICTED with
+#: ``solver.rheology_from_prediction``)
+GHOST_FIELDS = ["x", "v", "vol", "rho", "m", "kind", "eta", "wall_normal", "wall_depth", "wall_slip"]
 #: the most repeated pressure solves per step that release walls under suction
 DETACH_PASSES = 3
 #: the cap on d_wall / d_fluid in the no-slip extrapolation (Morris et al. 1997)
@@ -106,7 +106,7 @@ class Physics:
     body_force_dt: float = 0.05  # C of dt <= C sqrt(h/|g|)
     preconditioner: str = "two-level"  # of both CG solves (parsph.preconditioner)
     incremental_projection: bool = True  # the predictor carries the last pressure gradient
-    rheology_from_prediction: bool = True  # gdot from the last viscous prediction, not u^n
+    rheology_from_prediction: bool = False  # gdot from the last viscous prediction, not u^n
     free_surface_hysteresis: float = 0.15  # band of div r within which a particle keeps its side
 
 
@@ -242,8 +242,8 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     time of each phase."""
     tm = PhaseTimer() if timer is None else timer
     tm.start()
-    if PREDICTED not in ps:
-        # a fresh set, or a checkpoint written before the field: no prediction yet
+    if ph.rheology_from_prediction and PREDICTED not in ps:
+        # a fresh set, or a checkpoint written without the option: no prediction yet
         ps[PREDICTED] = ps["v"].copy()
     active = active_particles(ps, dist, 2.0 * ph.h)
     idle = None
@@ -268,7 +268,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
 
     # 1. neighbours and free surface
     dist.build_halo(ps, support)
-    gh = dist.ghosts(ps, GHOST_FIELDS)
+    gh = dist.ghosts(ps, GHOST_FIELDS + ([PREDICTED] if ph.rheology_from_prediction else []))
     xa = np.concatenate([ps["x"], gh["x"]])
     vol_a = np.concatenate([ps["vol"], gh["vol"]])
     rho_a = np.concatenate([ps["rho"], gh["rho"]])
@@ -324,7 +324,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # never sees. At rest (Roussel & Coussot, 200 Pa, the paper's spacing, a body-force
     # factor of 0.5) it shears u^n at a median 0.1 to 0.5/s, which yields a plug that
     # stands exactly at its yield stress, and the spread creeps on at 8 to 10 mm/s; from
-    # the prediction it comes to rest (walls keep their prescribed velocity)
+    # the prediction it comes to rest (walls keep their prescribed velocity). Not the
+    # default: with it and C = 0.35 a fibre end of Mix 2's slump went through the plate
     u_a = v_a
     if ph.rheology_from_prediction:
         u_a = np.where((kind_a == WALL)[:, None], v_a,
@@ -347,7 +348,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
                 break
             u_a = np.concatenate([v_star, dist.refresh(v_star)])
     ps["gdot"], ps["eta"] = gdot, eta
-    ps[PREDICTED] = v_star
+    if ph.rheology_from_prediction:
+        ps[PREDICTED] = v_star
     if gp_old is not None:
         # the prediction without the last pressure gradient: the projection below then
         # solves for the whole new pressure with its boundary conditions as they stand,

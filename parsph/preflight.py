@@ -45,10 +45,9 @@ from .snapshots import SNAPSHOT_DIR, XDMF_NAME, snapshot_files
 
 #: bytes per particle of a snapshot, a checkpoint and final_state.h5, measured (the dam
 #: break at 1 cm on 2 ranks, 16,112 particles: 91, 149 and 107 B; 90 to 92 B for a
-#: snapshot of 6,512 to 53,216 particles); the checkpoint has held the 24 B of the
-#: viscous prediction (``v_pred``) since, 181 B a particle in the 2,016 of a channel
+#: snapshot of 6,512 to 53,216 particles)
 SNAPSHOT_BYTES_PER_PARTICLE = 92
-CHECKPOINT_BYTES_PER_PARTICLE = 175
+CHECKPOINT_BYTES_PER_PARTICLE = 150
 FINAL_STATE_BYTES_PER_PARTICLE = 108
 #: the XDMF series grows by this much per snapshot (122,841 B for 26 snapshots)
 XDMF_BYTES_PER_SNAPSHOT = 4800

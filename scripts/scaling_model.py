@@ -43,10 +43,10 @@ import numpy as np
 
 #: halo layers each side: the kernel support 2h over the spacing (h = 1.3 dx)
 LAYERS = 2.6
-#: bytes per ghost: the ghost fields of a step (x, v, v_pred, vol, rho, m, kind, eta,
+#: bytes per ghost: the ghost fields of a step (x, v, vol, rho, m, kind, eta,
 #: wall_normal, wall_depth, wall_slip) and the step's other refreshes (grad C, eta, v*,
 #: p, unknown flags), besides 8 B per pressure and 24 B per viscous iteration
-GHOST_FIELDS_B = 153
+GHOST_FIELDS_B = 129
 OTHER_REFRESH_B = 72
 HALO_OTHER = 6
 #: reductions per step besides the CG iterations (counts, maxima, health Allgather, ...)

@@ -427,8 +427,8 @@ def test_disk_check_against_the_file_system(tmp_path, monkeypatch):
     seen = []
     monkeypatch.setattr(preflight.shutil, "disk_usage", lambda p: seen.append(Path(p)) or usage)
     with pytest.raises(ConfigError, match=r"too little disk: the run plans 12 snapshots of 6512 "
-                                          r"particles .* about 11\.2 MB with the checkpoints, and "
-                                          r"11\.2 MB is free there"):
+                                          r"particles .* about 10\.9 MB with the checkpoints, and "
+                                          r"10\.9 MB is free there"):
         preflight.new_run(cfg, tmp_path / "x" / "y", MPI.COMM_SELF)
     assert seen == [tmp_path]
     usage.free = int(need) + 1

@@ -9,6 +9,7 @@ from mpirun import run_mpi
 
 pytestmark = pytest.mark.mpi
 EXACT = ["solver.pressure_rtol=1e-10", "solver.viscous_rtol=1e-10"]
+PREDICTED = "solver.rheology_from_prediction=true"
 
 
 def _run(tmp_path, name, nprocs, case, *sets, timeout=600):
@@ -48,6 +49,7 @@ DAM_CI = ["spacing_m=0.01", "geometry.tank_depth_m=0.1"]
     ("poiseuille-bingham", 2, ["fluid.yield_stress_pa=15"]),
     ("poiseuille-bingham", 3, ["fluid.yield_stress_pa=15"]),
     ("poiseuille-bingham", 4, ["fluid.yield_stress_pa=15"]),
+    ("poiseuille-bingham", 2, ["fluid.yield_stress_pa=15", PREDICTED]),
 ])
 def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     """Positions, velocities and pressures after 12 steps on N ranks equal the 1-rank
@@ -61,11 +63,11 @@ def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     so the right-hand side of its pressure equation (fixed up to a constant) is rounding
     noise, and the count of a solve of noise to 1e-10 is noise too (measured: 48 against
     30 iterations at step 9 of 12 on 1 and 2 ranks, with the pressures equal to 2e-10).
-    Its viscous count within 15% only: its plug forms (from the strain rate of the
-    prediction, eta 30 to 1.5e6 Pa s), and a solve of that contrast to 1e-10 ends near
-    the accuracy rounding allows it, where a few more iterations may pass (measured: 24
-    against 17 at steps 11 and 12 on 2 ranks, the viscosities equal to 1e-10 and the
-    velocities to 2.5e-11; 3 and 4 ranks stayed within one on average)."""
+    With the strain rate from the viscous prediction its viscous count agrees within 15%
+    only: its plug then forms (eta 30 to 1.5e6 Pa s), and a solve of that contrast to
+    1e-10 ends near the accuracy rounding allows it, where a few more iterations may
+    pass (measured: 24 against 17 at steps 11 and 12 on 2 ranks, the viscosities equal
+    to 1e-10 and the velocities to 2.5e-11)."""
     args = ["solver.max_steps=12", *EXACT, *sets]
     one, f1 = _run(tmp_path, "one", 1, case, *args)
     many, fn = _run(tmp_path, "many", nprocs, case, *args)
@@ -74,7 +76,7 @@ def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
     if case != "poiseuille-bingham":
         solves.append("pressure_cg_iterations_mean")
     for k in solves:
-        slack = 0.15 * one[k] if case == "poiseuille-bingham" else 1.0
+        slack = 0.15 * one[k] if PREDICTED in sets else 1.0
         assert abs(many[k] - one[k]) <= slack, (k, many[k], one[k])
     for k in ("x", "v", "p"):
         a, b = f1[k][()], fn[k][()]

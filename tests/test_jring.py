@@ -57,6 +57,6 @@ def test_bad_rings_are_refused(changes, message):
 def test_jring_takes_the_slump_defaults():
     j, s = load_config("jring-mix2"), load_config("slump-mix2")
     assert j.fluid == s.fluid and j.fibres == s.fibres and j.spacing_m == s.spacing_m
-    assert j.solver.body_force_dt == s.solver.body_force_dt == 0.35
+    assert j.solver.body_force_dt == s.solver.body_force_dt == 0.25
     g = j.geometry
     assert (g.ring_diameter_m, g.bar_diameter_m, g.bar_height_m, g.bars) == (0.3, 0.018, 0.1, 16)

@@ -119,11 +119,10 @@ def test_roussel_coussot_spread_comes_to_rest_at_paper_resolution(tmp_path):
     all) on 2 ranks, tau0 = 200 Pa, released at once: the spread comes to rest (its
     diameter grows by less than 1 mm/s over the last 0.5 s) and the run stops there, at a
     radius within 5% of R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5) = 0.227 m, with the
-    mix's volume under its top kept within 5%. Measured: at rest at 2.09 s, -3.6%,
-    share 1.02, H/R 0.25 (341 steps of 10 ms, 83 s; with the strain rate of u^n and
-    7.1 ms steps, 3.34 s and -2.1%, 584 steps, 162 s; 2.61 s and -2.6% before the
-    neighbour lists left out the pairs of two walls). Before the incremental projection
-    this spread crept by 5 mm/s at 5 s."""
+    mix's volume under its top kept within 5%. Measured: at rest at 3.34 s, -2.1%,
+    share 1.02, H/R 0.25 (584 steps, 162 s; 2.61 s and -2.6% before the neighbour lists
+    left out the pairs of two walls). Before the incremental projection this spread
+    crept by 5 mm/s at 5 s."""
     out = tmp_path / "rc-paper"
     run_mpi("run_case.py", 2, out, "slump-bingham", "--end-time", "4",
             "--set", "fluid.yield_stress_pa=200", "geometry.lift_time_s=0",
