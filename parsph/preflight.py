@@ -48,6 +48,9 @@ from .snapshots import SNAPSHOT_DIR, XDMF_NAME, snapshot_files
 #: snapshot of 6,512 to 53,216 particles)
 SNAPSHOT_BYTES_PER_PARTICLE = 92
 CHECKPOINT_BYTES_PER_PARTICLE = 150
+#: what the checkpoint holds more with ``solver.rheology_from_prediction``: the
+#: viscous prediction ``v_pred``, three float64 a particle
+PREDICTION_BYTES_PER_PARTICLE = 24
 FINAL_STATE_BYTES_PER_PARTICLE = 108
 #: the XDMF series grows by this much per snapshot (122,841 B for 26 snapshots)
 XDMF_BYTES_PER_SNAPSHOT = 4800
@@ -133,8 +136,10 @@ def planned_output_bytes(cfg, particles: int, t_start_s: float = 0.0, steps_done
     the checkpoint and the one being written beside it, the final state and the small
     files (the constants of this module)."""
     snaps = planned_snapshots(cfg, t_start_s, steps_done)
+    checkpoint = CHECKPOINT_BYTES_PER_PARTICLE + (
+        PREDICTION_BYTES_PER_PARTICLE if cfg.solver.rheology_from_prediction else 0)
     return (snaps * (SNAPSHOT_BYTES_PER_PARTICLE * particles + XDMF_BYTES_PER_SNAPSHOT)
-            + 2 * CHECKPOINT_BYTES_PER_PARTICLE * particles
+            + 2 * checkpoint * particles
             + FINAL_STATE_BYTES_PER_PARTICLE * particles + SMALL_FILES_BYTES)
 
 

@@ -414,6 +414,10 @@ def test_planned_snapshots_count():
         12 * (preflight.SNAPSHOT_BYTES_PER_PARTICLE * n + preflight.XDMF_BYTES_PER_SNAPSHOT)
         + (2 * preflight.CHECKPOINT_BYTES_PER_PARTICLE + preflight.FINAL_STATE_BYTES_PER_PARTICLE) * n
         + preflight.SMALL_FILES_BYTES)
+    # the checkpoint holds the viscous prediction too with the option
+    with_prediction = cfg.updated({"solver.rheology_from_prediction": True})
+    assert preflight.planned_output_bytes(with_prediction, n) - preflight.planned_output_bytes(cfg, n) == (
+        2 * preflight.PREDICTION_BYTES_PER_PARTICLE * n)
 
 
 def test_disk_check_against_the_file_system(tmp_path, monkeypatch):
