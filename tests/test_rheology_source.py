@@ -2,8 +2,6 @@
 on one rank: a resting column whose projected velocity carries a particle-scale noise and
 whose last viscous prediction is at rest. From the prediction the column stays a plug (the
 apparent viscosity eta + tau0 m everywhere); from the projected velocity the noise yields it."""
-import dataclasses
-
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -30,11 +28,11 @@ def _column(predicted: bool):
     noise = np.zeros_like(ps["v"])
     noise[fluid] = np.random.default_rng(7).normal(0.0, NOISE_M_S, (int(fluid.sum()), 3))
     ps["v"] = noise
-    return physics_from_config(cfg), dist, ps, fluid
+    return physics_from_config(cfg), dist, ps
 
 
 def test_the_plug_holds_when_the_strain_rate_comes_from_the_prediction():
-    ph, dist, ps, fluid = _column(predicted=True)
+    ph, dist, ps = _column(predicted=True)
     ps[PREDICTED] = np.zeros_like(ps["v"])
     out, _ = step(ps, dist, ph, DT_S)
     eta = out["eta"][out["kind"] != WALL]
@@ -45,7 +43,8 @@ def test_the_plug_holds_when_the_strain_rate_comes_from_the_prediction():
 
 
 def test_the_noise_yields_the_plug_when_the_strain_rate_comes_from_the_projected_velocity():
-    ph, dist, ps, fluid = _column(predicted=False)
+    ph, dist, ps = _column(predicted=False)
+    # a prediction at rest, which the step must ignore without the option
     ps[PREDICTED] = np.zeros_like(ps["v"])
     out, _ = step(ps, dist, ph, DT_S)
     inner = out["kind"] != WALL
@@ -59,8 +58,8 @@ def test_the_noise_yields_the_plug_when_the_strain_rate_comes_from_the_projected
 def test_a_set_without_a_prediction_starts_from_its_velocity():
     """A fresh set (or a checkpoint written before the field) has no prediction yet: its
     first step takes the strain rate of ``v``, as without the option."""
-    ph, dist, ps, _ = _column(predicted=True)
+    ph, dist, ps = _column(predicted=True)
     without, _ = step(ps, dist, ph, DT_S)
-    ph_off, dist_off, ps_off, _ = _column(predicted=False)
-    reference, _ = step(ps_off, dist_off, dataclasses.replace(ph_off, rheology_from_prediction=False), DT_S)
+    ph_off, dist_off, ps_off = _column(predicted=False)
+    reference, _ = step(ps_off, dist_off, ph_off, DT_S)
     assert without["eta"] == pytest.approx(reference["eta"], rel=1e-12)
