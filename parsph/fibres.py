@@ -24,6 +24,7 @@ import numpy as np
 
 from decomposition import Box
 from decomposition.groups import group_members
+from numba import njit
 
 from . import operators as op
 from .kinds import FIBRE_END, FLUID, WALL
@@ -302,18 +303,23 @@ def fibre_pairs(groups: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def hold_length(x: np.ndarray, v: np.ndarray, groups: np.ndarray, ids: np.ndarray,
-                length: float, box: Box) -> float:
+                length: float, box: Box, pinned: np.ndarray | None = None) -> float:
     r"""Restore every local fibre to the length L0, in place; returns the largest
     |L - L0| / L0 before the correction (0 with no fibres).
 
-    With p = (x_B - x_A) / |x_B - x_A| (minimum image on periodic axes) and the midpoint
-    M = (x_A + x_B) / 2 kept:
+    With p = (x_B - x_A) / |x_B - x_A| (minimum image on periodic axes), the shortfall
+    delta = L0 - L and the relative velocity along the fibre w = (v_B - v_A) . p,
 
-        x_A <- M - (L0/2) p,   x_B <- M + (L0/2) p,
-        v_A <- v_A + ((v_B - v_A) . p) p / 2,   v_B <- v_B - ((v_B - v_A) . p) p / 2,
+        x_A <- x_A - w_A delta p,   x_B <- x_B + w_B delta p,
+        v_A <- v_A + w_A w p,       v_B <- v_B - w_B w p,     w_A + w_B = 1,
 
-    a symmetric correction along the axis that conserves the fibre's momentum (equal end
-    masses) and leaves the ends no relative velocity along it.
+    which leaves the ends no relative velocity along the fibre. Unpinned, w_A = w_B = 1/2:
+    the midpoint is kept and the fibre's momentum conserved (equal end masses). An end in
+    ``pinned`` (per particle; an end resting on a wall, :func:`hold_off_walls`) takes no
+    share when its partner is free (w = 0): the wall, not the end, takes the correction,
+    as a rod pressed against a plate turns about its point of contact. Split equally
+    would push a pinned end into the wall by half of every correction: on Mix 2's slump
+    one end sank 40 mm through the 18 mm plate in 15 s of a fibre turning by the flow.
     """
     _, a, b = fibre_pairs(groups, ids)
     if len(a) == 0:
@@ -321,13 +327,113 @@ def hold_length(x: np.ndarray, v: np.ndarray, groups: np.ndarray, ids: np.ndarra
     d = box.minimum_image(x[b] - x[a])
     L = np.linalg.norm(d, axis=1)
     p = d / L[:, None]
-    mid = x[a] + 0.5 * d
-    x[a] = mid - 0.5 * length * p
-    x[b] = mid + 0.5 * length * p
+    w_a = np.full(len(a), 0.5)
+    if pinned is not None:
+        pa, pb = pinned[a], pinned[b]
+        w_a[pa & ~pb] = 0.0
+        w_a[pb & ~pa] = 1.0
+    w_b = 1.0 - w_a
+    short = (length - L)[:, None] * p
+    x[a] -= w_a[:, None] * short
+    x[b] += w_b[:, None] * short
     dv = ((v[b] - v[a]) * p).sum(axis=1)[:, None] * p
-    v[a] += 0.5 * dv
-    v[b] -= 0.5 * dv
+    v[a] += w_a[:, None] * dv
+    v[b] -= w_b[:, None] * dv
     return float(np.abs(L / length - 1.0).max())
+
+
+def keep_off_walls(x: np.ndarray, v: np.ndarray, rows: np.ndarray, offsets: np.ndarray,
+                   indices: np.ndarray, distances: np.ndarray, dx: float, is_wall: np.ndarray,
+                   wall_x: np.ndarray, wall_v: np.ndarray, wall_normal: np.ndarray,
+                   wall_depth: np.ndarray) -> np.ndarray:
+    r"""Keep fibre ends out of the walls, in place; returns a bool per end: those that
+    were inside a wall and now rest on it.
+
+    ``x``, ``v`` are the ends' positions and velocities and ``rows`` their rows in the
+    neighbour lists (``offsets``, ``indices``, ``distances``), whose neighbours index
+    ``is_wall`` and the walls' ``wall_x`` (their positions at the end of the step),
+    ``wall_v``, ``wall_normal`` (into the fluid) and ``wall_depth`` (below the surface).
+    An end is inside a wall when it lies in the cube of edge ``dx`` about one of its wall
+    neighbours (the wall's lattice cell: the cells of a lattice-built wall fill its
+    body). It is then put on the surface of its nearest wall neighbour j, the plane
+    through x_j + d_j n_j with j's normal n_j into the fluid, when it is below it
+    (gap s = (x_i - x_j) . n_j - d_j < 0), and loses its velocity into the wall
+    relative to the wall's:
+
+        x_i <- x_i - s n_j,   v_i <- v_i - min((v_i - v_j) . n_j, 0) n_j.
+
+    A fibre end is a point of the rod, so a steel fibre touching a plate has it on the
+    surface. The wall's pressure keeps the matrix particles out but does not hold an end
+    against the length constraint, which pushes it into the wall whenever the rod turns
+    against it (:func:`hold_length`). The cell test keeps the plane test to the wall's
+    body: an end that has flowed out under the rim of the rising slump cone is behind
+    the plane of the rim's particles (their normals point to the axis) but below their
+    cells, and stays where it is. The nearest particle's plane is exact on a flat wall
+    and the tangent plane at the nearest point of a curved one (a J-ring bar); at an
+    inside corner of a box it may be a corner particle's, which lies outside the box and
+    lets an end nearer the corner.
+    """
+    pinned = np.zeros(len(rows), bool)
+    _keep_off_walls(x, v, rows, offsets, indices, distances, 0.5 * dx, is_wall, wall_x, wall_v, wall_normal,
+                    wall_depth, pinned)
+    return pinned
+
+
+@njit(cache=True)
+def _keep_off_walls(x, v, rows, offsets, indices, distances, half_cell, is_wall, wall_x, wall_v, wall_normal,
+                    wall_depth, pinned):
+    for e in range(len(rows)):
+        i = rows[e]
+        j = -1
+        nearest = np.inf
+        inside = False
+        for k in range(offsets[i], offsets[i + 1]):
+            w = indices[k]
+            if not is_wall[w]:
+                continue
+            if distances[k] < nearest:
+                nearest = distances[k]
+                j = w
+            if (abs(x[e, 0] - wall_x[w, 0]) <= half_cell and abs(x[e, 1] - wall_x[w, 1]) <= half_cell
+                    and abs(x[e, 2] - wall_x[w, 2]) <= half_cell):
+                inside = True
+        if not inside:
+            continue
+        gap = -wall_depth[j]
+        into = 0.0
+        for c in range(3):
+            gap += (x[e, c] - wall_x[j, c]) * wall_normal[j, c]
+            into += (v[e, c] - wall_v[j, c]) * wall_normal[j, c]
+        if gap < 0.0:
+            into = min(into, 0.0)
+            for c in range(3):
+                x[e, c] -= gap * wall_normal[j, c]
+                v[e, c] -= into * wall_normal[j, c]
+            pinned[e] = True
+
+
+def hold_off_walls(x: np.ndarray, v: np.ndarray, ends: np.ndarray, groups: np.ndarray,
+                   ids: np.ndarray, length: float, box: Box, neighbours: tuple, dx: float,
+                   walls: tuple) -> float:
+    """Restore the fibres of the ends ``ends`` (rows of ``x``, ``v``) to their length with
+    no end left in a wall, in place; returns the largest |L - L0| / L0 before the
+    correction.
+
+    The ends that the step took into a wall are put back on it (:func:`keep_off_walls`
+    with ``neighbours`` = (offsets, indices, distances), the walls' lattice spacing ``dx``
+    and ``walls`` = (is_wall, wall_x, wall_v, wall_normal, wall_depth)); so are those
+    that the symmetric correction would push in, found on a trial copy. Both kinds are
+    pinned in the correction (:func:`hold_length`): a rod standing on a plate turns
+    about its point of contact.
+    """
+    xe, ve, ge, ie = x[ends], v[ends], groups[ends], ids[ends]
+    pinned = keep_off_walls(xe, ve, ends, *neighbours, dx, *walls)
+    xt, vt = xe.copy(), ve.copy()
+    hold_length(xt, vt, ge, ie, length, box, pinned)
+    pushed = keep_off_walls(xt, vt, ends, *neighbours, dx, *walls)
+    stretch = hold_length(xe, ve, ge, ie, length, box, pinned | pushed)
+    x[ends], v[ends] = xe, ve
+    return stretch
 
 
 def length_errors(x: np.ndarray, groups: np.ndarray, ids: np.ndarray, length: float,

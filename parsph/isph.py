@@ -28,8 +28,8 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
 6. advection :math:`x^{n+1} = x^n + \Delta t u^{n+1}`, then particle shifting against
    volume drift and clumping (Lind et al. 2012), only along the surface near the free
    surface (:func:`shift_direction`) and not on fibre ends (they follow the flow); the
-   fibres are then restored to their length
-   (:func:`parsph.fibres.hold_length`);
+   fibres are then restored to their length with no end in a wall
+   (:func:`parsph.fibres.hold_off_walls`);
 7. migration of the particles to their new owners.
 
 The physics asks the :class:`decomposition.Distributor` for halos and reductions and
@@ -46,7 +46,7 @@ from decomposition import Distributor, ParticleSet
 
 from . import csr
 from . import operators as op
-from .fibres import hold_length
+from .fibres import hold_off_walls
 from .kinds import FIBRE_END, WALL
 from .neighbours import build_neighbours
 from .preconditioner import preconditioner
@@ -387,7 +387,9 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         x_new -= (ph.shifting * h * dt * np.sqrt((v_new ** 2).sum(axis=1)))[:, None] * shift_direction(
             ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h,
             kind_a != WALL)
-    stretch = hold_length(x_new, v_new, ps.groups, ps.ids, ph.fibre_length, dist.box)
+    stretch = hold_off_walls(x_new, v_new, np.flatnonzero(ps["kind"] == FIBRE_END), ps.groups, ps.ids,
+                             ph.fibre_length, dist.box, (off, idx, r_ij), ph.dx,
+                             (kind_a == WALL, xa + dt * v_a, v_a, normal_a, depth_a))
     ps["x"], ps["v"] = x_new, v_new
 
     report = StepReport(dt, pre.iterations, vis_iters, pre.residual, vis.residual,
