@@ -1309,8 +1309,8 @@ def _check_slump(cfg: Any) -> str | None:
 #: falls slowly (the general 0.05 keeps a water column's volume; here it would take
 #: 2 ms steps at 12 mm where the CFL limit allows 10 ms). With the strain rate from the
 #: viscous prediction (solver.rheology_from_prediction) the Roussel & Coussot spread of
-#: 200 Pa rests with 0.35 and 0.4 too, and Mix 1's 20 s take 595 s with 0.35, but a
-#: fibre end of Mix 2 went through the plate at 15.7 s with it (README, Performance)
+#: 200 Pa rests with 0.35 and 0.4 too, and Mix 1's 20 s take 536 s with 0.35 against
+#: 698 s, but its t500 moves by 4.5%, beyond the speed issue's 2% (README, Performance)
 SLUMP_BODY_FORCE_DT = 0.25
 
 
