@@ -343,16 +343,17 @@ def hold_length(x: np.ndarray, v: np.ndarray, groups: np.ndarray, ids: np.ndarra
 
 
 def keep_off_walls(x: np.ndarray, v: np.ndarray, rows: np.ndarray, offsets: np.ndarray,
-                   indices: np.ndarray, distances: np.ndarray, dx: float, is_wall: np.ndarray,
-                   wall_x: np.ndarray, wall_v: np.ndarray, wall_normal: np.ndarray,
-                   wall_depth: np.ndarray) -> np.ndarray:
+                   indices: np.ndarray, distances: np.ndarray, dx: float, dt: float,
+                   is_wall: np.ndarray, wall_x: np.ndarray, wall_v: np.ndarray,
+                   wall_normal: np.ndarray, wall_depth: np.ndarray) -> np.ndarray:
     r"""Keep fibre ends out of the walls, in place; returns a bool per end: those that
     were inside a wall and now rest on it.
 
     ``x``, ``v`` are the ends' positions and velocities and ``rows`` their rows in the
     neighbour lists (``offsets``, ``indices``, ``distances``), whose neighbours index
-    ``is_wall`` and the walls' ``wall_x`` (their positions at the end of the step),
-    ``wall_v``, ``wall_normal`` (into the fluid) and ``wall_depth`` (below the surface).
+    ``is_wall`` and the walls' ``wall_x`` (their positions at the start of the step, so
+    at ``wall_x + dt wall_v`` at its end), ``wall_v``, ``wall_normal`` (into the fluid)
+    and ``wall_depth`` (below the surface).
     An end is inside a wall when it lies in the cube of edge ``dx`` about one of its wall
     neighbours (the wall's lattice cell: the cells of a lattice-built wall fill its
     body). It is then put on the surface of its nearest wall neighbour j, the plane
@@ -374,14 +375,14 @@ def keep_off_walls(x: np.ndarray, v: np.ndarray, rows: np.ndarray, offsets: np.n
     lets an end nearer the corner.
     """
     pinned = np.zeros(len(rows), bool)
-    _keep_off_walls(x, v, rows, offsets, indices, distances, 0.5 * dx, is_wall, wall_x, wall_v, wall_normal,
-                    wall_depth, pinned)
+    _keep_off_walls(x, v, rows, offsets, indices, distances, 0.5 * dx, dt, is_wall, wall_x, wall_v,
+                    wall_normal, wall_depth, pinned)
     return pinned
 
 
 @njit(cache=True)
-def _keep_off_walls(x, v, rows, offsets, indices, distances, half_cell, is_wall, wall_x, wall_v, wall_normal,
-                    wall_depth, pinned):
+def _keep_off_walls(x, v, rows, offsets, indices, distances, half_cell, dt, is_wall, wall_x, wall_v,
+                    wall_normal, wall_depth, pinned):
     for e in range(len(rows)):
         i = rows[e]
         j = -1
@@ -394,15 +395,16 @@ def _keep_off_walls(x, v, rows, offsets, indices, distances, half_cell, is_wall,
             if distances[k] < nearest:
                 nearest = distances[k]
                 j = w
-            if (abs(x[e, 0] - wall_x[w, 0]) <= half_cell and abs(x[e, 1] - wall_x[w, 1]) <= half_cell
-                    and abs(x[e, 2] - wall_x[w, 2]) <= half_cell):
+            if (abs(x[e, 0] - wall_x[w, 0] - dt * wall_v[w, 0]) <= half_cell
+                    and abs(x[e, 1] - wall_x[w, 1] - dt * wall_v[w, 1]) <= half_cell
+                    and abs(x[e, 2] - wall_x[w, 2] - dt * wall_v[w, 2]) <= half_cell):
                 inside = True
         if not inside:
             continue
         gap = -wall_depth[j]
         into = 0.0
         for c in range(3):
-            gap += (x[e, c] - wall_x[j, c]) * wall_normal[j, c]
+            gap += (x[e, c] - wall_x[j, c] - dt * wall_v[j, c]) * wall_normal[j, c]
             into += (v[e, c] - wall_v[j, c]) * wall_normal[j, c]
         if gap < 0.0:
             into = min(into, 0.0)
@@ -414,25 +416,31 @@ def _keep_off_walls(x, v, rows, offsets, indices, distances, half_cell, is_wall,
 
 def hold_off_walls(x: np.ndarray, v: np.ndarray, ends: np.ndarray, groups: np.ndarray,
                    ids: np.ndarray, length: float, box: Box, neighbours: tuple, dx: float,
-                   walls: tuple) -> float:
+                   dt: float, walls: tuple) -> float:
     """Restore the fibres of the ends ``ends`` (rows of ``x``, ``v``) to their length with
     no end left in a wall, in place; returns the largest |L - L0| / L0 before the
     correction.
 
     The ends that the step took into a wall are put back on it (:func:`keep_off_walls`
-    with ``neighbours`` = (offsets, indices, distances), the walls' lattice spacing ``dx``
-    and ``walls`` = (is_wall, wall_x, wall_v, wall_normal, wall_depth)); so are those
+    with ``neighbours`` = (offsets, indices, distances), the walls' lattice spacing ``dx``,
+    the step ``dt`` and ``walls`` = (is_wall, wall_x, wall_v, wall_normal, wall_depth),
+    the walls' positions those at the start of the step); so are those
     that the symmetric correction would push in, found on a trial copy. Both kinds are
     pinned in the correction (:func:`hold_length`): a rod standing on a plate turns
     about its point of contact.
     """
+    if len(ends) == 0:
+        return 0.0
     xe, ve, ge, ie = x[ends], v[ends], groups[ends], ids[ends]
-    pinned = keep_off_walls(xe, ve, ends, *neighbours, dx, *walls)
+    pinned = keep_off_walls(xe, ve, ends, *neighbours, dx, dt, *walls)
     xt, vt = xe.copy(), ve.copy()
-    hold_length(xt, vt, ge, ie, length, box, pinned)
-    pushed = keep_off_walls(xt, vt, ends, *neighbours, dx, *walls)
-    stretch = hold_length(xe, ve, ge, ie, length, box, pinned | pushed)
-    x[ends], v[ends] = xe, ve
+    stretch = hold_length(xt, vt, ge, ie, length, box, pinned)
+    pushed = keep_off_walls(xt, vt, ends, *neighbours, dx, dt, *walls)
+    if pushed.any():
+        # the trial stands where nothing was pushed in; else again from the step's state
+        hold_length(xe, ve, ge, ie, length, box, pinned | pushed)
+        xt, vt = xe, ve
+    x[ends], v[ends] = xt, vt
     return stretch
 
 

@@ -388,8 +388,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
             ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h,
             kind_a != WALL)
     stretch = hold_off_walls(x_new, v_new, np.flatnonzero(ps["kind"] == FIBRE_END), ps.groups, ps.ids,
-                             ph.fibre_length, dist.box, (off, idx, r_ij), ph.dx,
-                             (kind_a == WALL, xa + dt * v_a, v_a, normal_a, depth_a))
+                             ph.fibre_length, dist.box, (off, idx, r_ij), ph.dx, dt,
+                             (kind_a == WALL, xa, v_a, normal_a, depth_a))
     ps["x"], ps["v"] = x_new, v_new
 
     report = StepReport(dt, pre.iterations, vis_iters, pre.residual, vis.residual,

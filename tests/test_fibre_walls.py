@@ -29,7 +29,8 @@ def _plate(top_m: float = 0.0):
     return x, np.tile([0.0, 0.0, 1.0], (len(x), 1)), top_m - x[:, 2]
 
 
-def _contacts(ends_x, ends_v, wall_v=(0.0, 0.0, 0.0), top_m=0.0, wall=None):
+def _contacts(ends_x, ends_v, wall_v=(0.0, 0.0, 0.0), top_m=0.0, wall=None, dt=0.0):
+    """keep_off_walls on the ends against a wall given at the start of a step of ``dt``."""
     wx, wn, wd = _plate(top_m) if wall is None else wall
     n = len(ends_x)
     xa = np.ascontiguousarray(np.concatenate([ends_x, wx]))
@@ -39,7 +40,7 @@ def _contacts(ends_x, ends_v, wall_v=(0.0, 0.0, 0.0), top_m=0.0, wall=None):
     nn = np.concatenate([np.zeros((n, 3)), wn])
     dd = np.r_[np.zeros(n), wd]
     x, v = ends_x.copy(), ends_v.copy()
-    pinned = keep_off_walls(x, v, np.arange(n), off, idx, r, DX_M, is_wall, xa, va, nn, dd)
+    pinned = keep_off_walls(x, v, np.arange(n), off, idx, r, DX_M, dt, is_wall, xa, va, nn, dd)
     return x, v, pinned
 
 
@@ -62,10 +63,11 @@ def test_ends_below_a_plate_are_put_back_on_its_surface_and_lose_their_speed_int
 
 
 def test_an_end_keeps_the_speed_of_a_moving_wall_it_rests_on():
-    """Relative to the wall: under a plate rising at 0.1 m/s an end is carried with it."""
+    """Relative to the wall: under a plate rising at 0.1 m/s an end is carried with it,
+    onto the surface where the plate stands at the end of the step (2 mm higher)."""
     x0 = np.array([[0.01, 0.02, -0.003], [0.0, -0.03, 0.005]])
     v0 = np.array([[0.0, 0.0, 0.02], [0.0, 0.0, 0.0]])
-    x, v, pinned = _contacts(x0, v0, wall_v=(0.0, 0.0, 0.1))
+    x, v, pinned = _contacts(x0, v0, wall_v=(0.0, 0.0, 0.1), top_m=-0.002, dt=0.02)
     np.testing.assert_array_equal(pinned, [True, False])
     assert v[0, 2] == pytest.approx(0.1, abs=1e-15)
     assert x[0, 2] == pytest.approx(0.0, abs=1e-15)
