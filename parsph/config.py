@@ -361,6 +361,12 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.max_steps", int, 0, "", "most time steps, 0 for no limit", min=0),
     Param("solver.body_force_dt", float, 0.05, "",
           "C of the body-force limit dt <= C sqrt(h / |g|)", min=0.0, max=1.0, min_inclusive=False),
+    Param("solver.body_force_dt_after_lift", float, 0.0, "",
+          "C of the body-force limit once a lifted wall (the slump's cone, the L-box's gate) "
+          "has stopped, with the strain rate from the viscous prediction from then on "
+          "(solver.rheology_from_prediction); 0: solver.body_force_dt throughout (and with an "
+          "instant removal)",
+          min=0.0, max=1.0),
     Param("solver.preconditioner", str, "two-level", "",
           "preconditioner of both CG solves: two-level (Jacobi plus a coarse correction on "
           "cells of 3 dx; iteration counts independent of the rank count) or jacobi",
@@ -1310,8 +1316,15 @@ def _check_slump(cfg: Any) -> str | None:
 #: 2 ms steps at 12 mm where the CFL limit allows 10 ms). With the strain rate from the
 #: viscous prediction (solver.rheology_from_prediction) the Roussel & Coussot spread of
 #: 200 Pa rests with 0.35 and 0.4 too, and Mix 1's 20 s take 536 s with 0.35 against
-#: 698 s, but its t500 moves by 4.5%, beyond the speed issue's 2% (README, Performance)
+#: 698 s, but its t500 moves by 4.5%, beyond the speed issue's 2% (README, Performance):
+#: this factor is kept for the lift, and the longer step taken after it (below)
 SLUMP_BODY_FORCE_DT = 0.25
+#: the slump's factor once the cone has stopped (solver.body_force_dt_after_lift, with the
+#: strain rate from the prediction): 10 ms steps at the paper's spacing after the 2 s lift
+#: (the default solver.dt_max_s). Mix 1's t500, read during the lift, does not move, its
+#: spread at 20 s moves by -0.3%, in 2,178 steps against 2,899 (README, Performance, "A
+#: longer step after the lift")
+SLUMP_BODY_FORCE_DT_AFTER_LIFT = 0.35
 
 
 def _slump_geometry() -> list[Param]:
@@ -1345,7 +1358,8 @@ def _slump_mix(name: str):
         _slump_geometry(),
         {**mix_changes(mix),
          # the paper's resolution: 23,581 particles in the 5.50 L cone
-         "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
+         "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT,
+         "solver.body_force_dt_after_lift": SLUMP_BODY_FORCE_DT_AFTER_LIFT},
         check=_check_slump,
         fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
     )

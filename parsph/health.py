@@ -197,7 +197,8 @@ class HealthCheck:
                       mass_drift=abs(total[_C["mass_kg"]] / ref["mass_kg"] - 1.0),
                       fibre_arrivals=int(total[_C["fibre_arrivals"]]))
         unstable = ("the step has gone unstable: try a smaller time step (solver.cfl, "
-                    "solver.dt_max_s, solver.body_force_dt) or a finer spacing")
+                    "solver.dt_max_s, solver.body_force_dt, solver.body_force_dt_after_lift) "
+                    "or a finer spacing")
         bug = ("this is a bug, please report it with the run directory; a restart from the "
                "last good state (on another rank count too) may get past it")
         bad = {}  # check -> the local offending ids, gathered below on failure

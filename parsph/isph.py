@@ -325,7 +325,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # factor of 0.5) it shears u^n at a median 0.1 to 0.5/s, which yields a plug that
     # stands exactly at its yield stress, and the spread creeps on at 8 to 10 mm/s; from
     # the prediction it comes to rest (walls keep their prescribed velocity). Not the
-    # default: it moves Mix 1's t500 by 1.3% at the same step (README, Performance)
+    # default: it moves Mix 1's t500 by 1.3% at the same step (README, Performance); the
+    # slump cases take it after the lift, with their longer step (physics_after_lift)
     u_a = v_a
     if ph.rheology_from_prediction:
         u_a = np.where((kind_a == WALL)[:, None], v_a,

@@ -137,7 +137,8 @@ def planned_output_bytes(cfg, particles: int, t_start_s: float = 0.0, steps_done
     files (the constants of this module)."""
     snaps = planned_snapshots(cfg, t_start_s, steps_done)
     checkpoint = CHECKPOINT_BYTES_PER_PARTICLE + (
-        PREDICTION_BYTES_PER_PARTICLE if cfg.solver.rheology_from_prediction else 0)
+        PREDICTION_BYTES_PER_PARTICLE
+        if cfg.solver.rheology_from_prediction or cfg.solver.body_force_dt_after_lift > 0 else 0)
     return (snaps * (SNAPSHOT_BYTES_PER_PARTICLE * particles + XDMF_BYTES_PER_SNAPSHOT)
             + 2 * checkpoint * particles
             + FINAL_STATE_BYTES_PER_PARTICLE * particles + SMALL_FILES_BYTES)

@@ -2,6 +2,7 @@
 checkpoints, write the summary and the final state."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -54,6 +55,21 @@ def physics_from_config(cfg) -> Physics:
         rheology_from_prediction=s.rheology_from_prediction,
         free_surface_hysteresis=s.free_surface_hysteresis,
     )
+
+
+def physics_after_lift(cfg, ph: Physics) -> Physics | None:
+    """The step's numbers once a case's lifted wall (the slump's cone, the L-box's gate)
+    has stopped, with ``solver.body_force_dt_after_lift`` set (None without it, for a
+    case without a lift, and for an instant removal, which has no lift to end): the
+    body-force limit dt <= C sqrt(h/|g|) with that C, and the strain rate from the last
+    viscous prediction (``solver.rheology_from_prediction``), without which a resting
+    plug creeps at the longer step (README, Performance). The lift, where the mix falls
+    out of the cone and its t500 is read, keeps the step of ``solver.body_force_dt``."""
+    case = BUILDERS[cfg.case]
+    c = cfg.solver.body_force_dt_after_lift
+    if c <= 0 or not (hasattr(case, "lift_speed") and case.lift_speed(cfg) > 0):
+        return None
+    return dataclasses.replace(ph, body_force_dt=c, rheology_from_prediction=True)
 
 
 #: the key of the random stream that picks the aggregate particles
@@ -164,6 +180,7 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
     comm.Barrier()
     case = BUILDERS[cfg.case]
     ph = physics_from_config(cfg)
+    ph_after_lift = physics_after_lift(cfg, ph)
     version = code_version(comm)
     progress = Progress(out, comm, quiet=cfg.output.quiet, end_time=cfg.end_time_s)
     if restart:
@@ -226,10 +243,13 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
                                                        or state.steps < cfg.solver.max_steps):
         if hasattr(case, "wall_velocity"):
             case.wall_velocity(state.ps, state.t, cfg)
-        left = cfg.end_time_s - state.t
+        left, ph_now = cfg.end_time_s - state.t, ph
         if hasattr(case, "max_step"):
-            left = min(left, case.max_step(state.t, cfg))
-        dt = time_step(state.ps, state.dist, ph, left)
+            to_lift_end = case.max_step(state.t, cfg)
+            left = min(left, to_lift_end)
+            if ph_after_lift is not None and np.isinf(to_lift_end):
+                ph_now = ph_after_lift
+        dt = time_step(state.ps, state.dist, ph_now, left)
         timer.lap("other")
         # the last good state: the step builds new arrays (and a new set), so a
         # shallow copy of the set keeps the state before the step
@@ -237,7 +257,7 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
         t_new, steps_new = state.t + dt, state.steps + 1
         cg_failure = None
         try:
-            ps, rep = step(state.ps, state.dist, ph, dt, timer)
+            ps, rep = step(state.ps, state.dist, ph_now, dt, timer)
         except CGFailure as e:  # raised on every rank alike
             ps, rep, cg_failure = before, None, e
         if fault is not None:

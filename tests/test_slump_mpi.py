@@ -54,6 +54,31 @@ def test_cone_lift_releases_the_mix(tmp_path):
     assert s["roussel_coussot_radius_m"] == pytest.approx(0.3795, abs=2e-3)
 
 
+def test_the_step_grows_once_the_cone_stops(tmp_path):
+    """solver.body_force_dt_after_lift: while the cone rises (0.2 s here) the step is
+    C sqrt(h/g) with C = body_force_dt (0.1: 4.95 ms at dx = 18.5 mm), once it has stopped
+    the after-lift factor's (0.3: 14.85 ms), read off the spread's time series (one entry
+    a step) of Mix 1 at dx = 18.5 mm on 2 ranks. The cone rises slowly (6 cm at 0.3 m/s)
+    and the CFL number is 0.5, so that the body-force limit, not the CFL's, sets the
+    step in both phases."""
+    out = tmp_path / "slump"
+    run_mpi("run_case.py", 2, out, "slump-mix1", "--spacing", "0.0185", "--end-time", "0.6",
+            "--set", "geometry.lift_time_s=0.2", "geometry.lift_height_m=0.06", "solver.cfl=0.5",
+            "solver.body_force_dt=0.1", "solver.body_force_dt_after_lift=0.3",
+            "solver.dt_max_s=0.05", "output.interval_s=10", timeout=600)
+    s = json.loads((out / "summary.json").read_text())
+    t = np.concatenate([[0.0], np.array(s["spread_history"])[:, 0]])
+    assert len(t) == s["steps"] + 1  # the start, and every step
+    dt = np.diff(t)
+    limit = np.sqrt(1.3 * 0.0185 / 9.81)
+    during, after = dt[t[1:] <= 0.2 + 1e-9], dt[t[:-1] >= 0.2 - 1e-9]
+    assert t[1:][np.argmin(np.abs(t[1:] - 0.2))] == pytest.approx(0.2, abs=1e-9)  # the lift's end is a step's
+    # measured: 4.95 ms for all but the last two steps of the lift (the remainder split
+    # in two), 11.2 to 14.85 ms after it
+    assert during.max() == pytest.approx(0.1 * limit, rel=1e-9)
+    assert after.max() == pytest.approx(0.3 * limit, rel=1e-9)
+
+
 @pytest.mark.parametrize("tau0_pa,end_s,error_max", [
     # measured at 1.5 s: +0.1% (H/R = 0.22); at 2.5 s: -6.5% (H/R = 0.15), still
     # creeping by a few mm/s as the layer thins to three particles

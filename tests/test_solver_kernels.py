@@ -18,7 +18,7 @@ from parsph.config import load_config
 from parsph.geometry import lattice
 from parsph.isph import time_step
 from parsph.neighbours import build_neighbours
-from parsph.simulation import physics_from_config
+from parsph.simulation import physics_after_lift, physics_from_config
 from parsph.timing import PhaseTimer
 
 DX = 0.1
@@ -222,3 +222,22 @@ def test_time_step_splits_the_last_two_steps_evenly(remaining, expected):
     ps = ParticleSet({"id": np.arange(3), "x": np.zeros((3, 3)), "v": np.zeros((3, 3))})
     dist = Distributor(Box(np.zeros(3), np.ones(3)), comm=MPI.COMM_SELF)
     assert time_step(ps, dist, ph, remaining) == pytest.approx(expected, rel=1e-12)
+
+
+def test_the_physics_after_a_lift():
+    """solver.body_force_dt_after_lift: none without it, without a lift or with an
+    instant removal; with it, that body-force factor and the strain rate from the
+    prediction, the rest as before the lift's end. The seed's slumps have 0.35."""
+    for case, sets in [("slump-mix1", ["solver.body_force_dt_after_lift=0"]),
+                       ("slump-mix1", ["geometry.lift_time_s=0"]),
+                       ("slump-bingham", []),
+                       ("hydrostatic", ["solver.body_force_dt_after_lift=0.35"])]:
+        cfg = load_config(case, sets)
+        assert physics_after_lift(cfg, physics_from_config(cfg)) is None, (case, sets)
+    assert load_config("slump-mix2").solver.body_force_dt_after_lift == 0.35
+    cfg = load_config("slump-mix1", [])
+    ph = physics_from_config(cfg)
+    after = physics_after_lift(cfg, ph)
+    assert after.body_force_dt == 0.35 and after.rheology_from_prediction
+    assert not ph.rheology_from_prediction and ph.body_force_dt == 0.25
+    assert dataclasses.replace(after, body_force_dt=0.25, rheology_from_prediction=False) == ph
