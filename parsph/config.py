@@ -1481,6 +1481,16 @@ def _lbox_geometry() -> list[Param]:
             _length("gate_lift_height_m", 0.15, "how far the gate is lifted (the trough's height)")]
 
 
+#: the L-box's body-force factor once the gate has stopped (with the strain rate from the
+#: prediction): a shorter step than the lift's, not a longer one. The layer in the trough
+#: is 4 to 10 spacings deep, and each step's projection leaves a velocity noise of about
+#: 4 mm/s per 10 ms of step (lbox-mix1 at 20 mm, from its 15 s state to 25 s: a median
+#: |u| of 4.1 to 4.9 mm/s at 10 ms, 1.8 mm/s at 4 ms), a strain rate of 0.1 to 0.3/s
+#: that keeps the whole mix yielded and creeping; with 0.08 (4.1 ms at 20 mm, 3.6 ms at
+#: 15 mm) it levels out and rests (README, L-box)
+LBOX_BODY_FORCE_DT_AFTER_LIFT = 0.08
+
+
 def _lbox_mix(name: str):
     from .mixes import seed_mix
 
@@ -1491,8 +1501,10 @@ def _lbox_mix(name: str):
         f"({_mix_summary(mix)}); t200, t400, H1, H2, PL = H2/H1",
         _lbox_geometry(),
         {**mix_changes(mix),
-         # the slump's resolution (its 23,581 particles in 5.50 L): 51,000 in the 12 L leg
-         "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT},
+         # the slump's resolution (its 23,581 particles in 5.50 L): 51,000 in the 12 L leg;
+         # 40 s, for the run stops itself at rest (at 15 mm: 26 s for Mix 1, 19 s for Mix 2)
+         "spacing_m": 0.00615, "end_time_s": 40.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT,
+         "solver.body_force_dt_after_lift": LBOX_BODY_FORCE_DT_AFTER_LIFT},
         check=_check_lbox,
         fibre_room=_geometry_room("leg_length_m", "width_m", "leg_height_m"),
     )

@@ -60,38 +60,47 @@ def test_progress_text_gives_the_spread_and_its_growth_over_the_rest_window():
     assert lbox.progress_text([(1.0, (0.4123, 0.0734, 0.0593))], cfg) == "front 412 mm, H1 73 mm, H2 59 mm"
 
 
-def test_lbox_rest_needs_the_whole_window_still():
-    """The L-box is at rest when the front, H1 and H2 each stay within 0.5 mm over the
-    last 0.5 s (1 mm/s): a swing of H1 by 20 mm and back inside the window is not rest,
-    though its ends agree; a drift of 0.8 mm/s is rest, 1.2 mm/s is not."""
+def test_lbox_rest_is_a_still_fit_over_the_window():
+    """The L-box is at rest when the front, H1 and H2 each change by less than 1 mm/s by
+    a least-squares fit over the last 2 s and stay within 4 mm there. H1 jittering by
+    1.5 mm step by step about a constant is rest; so is a drift of 0.8 mm/s, not one of
+    1.2 mm/s. A swing of H1 by 20 mm and back in the middle of the window (no rate) is
+    not rest, nor is H1 falling by 4 mm/s in 2 mm steps every half second (still over
+    each 0.5 s between them, which the range over 0.5 s, the test before, took for
+    rest)."""
     from parsph.cases import lbox
     cfg = load_config("lbox-mix1", [], spacing=0.02)
-    t = np.arange(0.0, 3.001, 0.01)
+    t = np.round(np.arange(0.0, 5.001, 0.01), 10)
+    jitter = np.where(np.arange(len(t)) % 2 == 0, 0.75e-3, -0.75e-3)
 
     def history(h1):
         return [(ti, (0.7, hi, 0.055)) for ti, hi in zip(t, h1)]
 
     still = np.full_like(t, 0.06)
-    assert lbox.at_rest(history(still), cfg) == pytest.approx(3.0)
-    swing = still + 0.02 * np.exp(-((t - 2.75) / 0.05) ** 2)
-    assert abs(swing[-1] - swing[-51]) < 1e-6
-    assert lbox.at_rest(history(swing), cfg) is None
-    assert lbox.at_rest(history(0.06 + 0.8e-3 * t), cfg) == pytest.approx(3.0)
+    assert lbox.at_rest(history(still), cfg) == pytest.approx(5.0)
+    assert lbox.at_rest(history(still + jitter), cfg) == pytest.approx(5.0)
+    assert lbox.at_rest(history(0.06 + 0.8e-3 * t + jitter), cfg) == pytest.approx(5.0)
     assert lbox.at_rest(history(0.06 + 1.2e-3 * t), cfg) is None
-    # the window starts after the gate's lift (1 s): not at rest before 1.5 s
-    assert lbox.at_rest(history(still)[:140], cfg) is None
+    swing = still + 0.02 * np.exp(-((t - 4.0) / 0.05) ** 2)
+    assert abs(swing[-1] - swing[-201]) < 1e-9
+    assert lbox.at_rest(history(swing), cfg) is None
+    stairs = 0.08 - 2e-3 * np.floor(t / 0.5)
+    assert lbox.at_rest(history(stairs), cfg) is None
+    # the window starts after the gate's lift (1 s): not at rest before 3 s
+    assert lbox.at_rest(history(still)[:290], cfg) is None
+    assert lbox.at_rest(history(still)[:301], cfg) == pytest.approx(3.0)
 
 
 def test_lbox_window_heights_are_the_means_and_ranges_over_the_rest_window():
-    """H1 alternating 60 and 64 mm step by step over the last 0.5 s (after 100 mm
+    """H1 alternating 60 and 64 mm step by step over the last 2 s (after 100 mm
     before it), H2 a steady 61 mm: means 62 and 61 mm, ranges 4 and 0 mm, PL 61/62,
     where the last H1 alone (64 mm, or 60) would give 0.95 or 1.02."""
     from parsph.cases import lbox
-    t = np.round(np.arange(0.0, 3.001, 0.01), 10)
-    h1 = np.where(t < 2.5 - 1e-9, 0.1, np.where(np.arange(len(t)) % 2 == 0, 0.060, 0.064))
+    t = np.round(np.arange(0.0, 5.001, 0.01), 10)
+    h1 = np.where(t < 3.0 - 1e-9, 0.1, np.where(np.arange(len(t)) % 2 == 0, 0.060, 0.064))
     history = [(ti, (0.7, a, 0.061)) for ti, a in zip(t, h1)]
     w = lbox.window_heights(history)
-    inside = t >= 2.5 - 1e-9
+    inside = t >= 3.0 - 1e-9
     assert w["h1_window_mean_m"] == pytest.approx(h1[inside].mean(), rel=1e-12)
     assert w["h1_window_mean_m"] == pytest.approx(0.062, abs=1e-4)
     assert w["h2_window_mean_m"] == pytest.approx(0.061, rel=1e-12)

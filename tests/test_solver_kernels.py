@@ -227,7 +227,8 @@ def test_time_step_splits_the_last_two_steps_evenly(remaining, expected):
 def test_the_physics_after_a_lift():
     """solver.body_force_dt_after_lift: none without it, without a lift or with an
     instant removal; with it, that body-force factor and the strain rate from the
-    prediction, the rest as before the lift's end. The seed's slumps have 0.35."""
+    prediction, the rest as before the lift's end. The seed's slumps have 0.35, their
+    L-boxes 0.08 (a shorter step than the lift's 0.25 once the gate has stopped)."""
     for case, sets in [("slump-mix1", ["solver.body_force_dt_after_lift=0"]),
                        ("slump-mix1", ["geometry.lift_time_s=0"]),
                        ("slump-bingham", []),
@@ -235,6 +236,10 @@ def test_the_physics_after_a_lift():
         cfg = load_config(case, sets)
         assert physics_after_lift(cfg, physics_from_config(cfg)) is None, (case, sets)
     assert load_config("slump-mix2").solver.body_force_dt_after_lift == 0.35
+    for case in ("lbox-mix1", "lbox-mix2"):
+        cfg = load_config(case, [], spacing=0.02)
+        after = physics_after_lift(cfg, physics_from_config(cfg))
+        assert after.body_force_dt == 0.08 and after.rheology_from_prediction
     cfg = load_config("slump-mix1", [])
     ph = physics_from_config(cfg)
     after = physics_after_lift(cfg, ph)

@@ -25,9 +25,10 @@ t200 and t400, the times from the start of the lift until the front reaches 200 
 400 mm; H1, the depth of the mix just behind the gate (the mean over the width of the
 top of the mix over -2 dx < x < 0), H2 the same at the far end of the trough
 (L - 2 dx < x < L), and the passing ratio PL = H2 / H1, at the end and as the means
-over the last 0.5 s (:func:`window_heights`); the mix is at rest once each
-of the front, H1 and H2 stayed within a range of less than 1 mm/s times the last 0.5 s
-(0.5 mm) over those 0.5 s, after the lift.
+over the last REST_WINDOW_S (:func:`window_heights`); the mix is at rest once, over the
+last REST_WINDOW_S after the lift, each of the front, H1 and H2 changes by less than
+1 mm/s (its least-squares rate over the window) and stays within REST_RANGE_M (its
+range over the window).
 """
 from __future__ import annotations
 
@@ -49,7 +50,16 @@ HEIGHT_BAND_LAYERS = 2
 #: a gap in a column of the mix wider than this many spacings ends the mass below it
 GAP_LAYERS = 1.5
 REST_RATE_M_S = 1e-3
-REST_WINDOW_S = 0.5
+#: the rest test's window: H1 and H2, means over ten to twenty lattice columns, step by
+#: about a millimetre whenever a particle at the top of a column moves, so the rest test
+#: fits a rate over 2 s. A range over 0.5 s (the test before) found a quiet half second
+#: at 15 mm while H1 still fell by 4 mm/s (lbox-mix1, 14.5 to 16.5 s), and at 10 ms
+#: steps never any (README, L-box)
+REST_WINDOW_S = 2.0
+#: ... and each may not range over more than this within it (m): a particle at the top
+#: of one of H1's ten columns at 20 mm moves it by 2 mm; a swing by 10 to 25 mm and back
+#: is the mass moving (the coarse L-box at 10 ms steps, which a fit over 2 s calls still)
+REST_RANGE_M = 4e-3
 FRONT_MARKS_M = (0.2, 0.4)
 #: zones of equal length along the trough for the homogeneity (the leg is one more)
 TROUGH_ZONES = 4
@@ -253,34 +263,39 @@ def history(ps, dist, cfg):
     return (front_m(ps, dist, cfg), *heights(ps, dist, cfg))
 
 
-def _window(history) -> tuple[float, np.ndarray]:
-    """The last REST_WINDOW_S of ``history``: its span, s, and its (front, H1, H2)
+def _window(history) -> tuple[np.ndarray, np.ndarray]:
+    """The last REST_WINDOW_S of ``history``: its times, s, and its (front, H1, H2)
     rows, m."""
     t_end = history[-1][0]
     # called every step: look up the start of the window, not the whole series
     k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
-    return t_end - history[k][0], np.array([h[1] for h in history[k:]], dtype=float)
+    return (np.array([h[0] for h in history[k:]], dtype=float),
+            np.array([h[1] for h in history[k:]], dtype=float))
 
 
 def at_rest(history, cfg) -> float | None:
-    """The time at which the front, H1 and H2 came to rest (module docstring), or None."""
+    """The time at which the front, H1 and H2 came to rest (module docstring), or None.
+    The rate of each is the least-squares slope over the window,
+    sum (t - t_m)(y - y_m) / sum (t - t_m)^2."""
     if not history or history[-1][0] < cfg.geometry.gate_lift_time_s + REST_WINDOW_S:
         return None
-    span, w = _window(history)
-    # the range over the window, not the change between its ends: H1 behind the gate
-    # swings by 10 to 25 mm and back within such windows (dx = 10 mm, 12.4 to 13.9 s),
-    # and the ends alone called that mix at rest at 13.88 s
-    rate = (w.max(axis=0) - w.min(axis=0)).max() / max(span, 1e-12)
-    return float(history[-1][0]) if rate < REST_RATE_M_S else None
+    t, w = _window(history)
+    if len(t) < 3:
+        return None
+    tc = t - t.mean()
+    rate = np.abs(tc @ (w - w.mean(axis=0))) / max(float(tc @ tc), 1e-300)
+    spread = w.max(axis=0) - w.min(axis=0)
+    still = (rate.max() < REST_RATE_M_S) and (spread.max() < REST_RANGE_M)
+    return float(t[-1]) if still else None
 
 
 def window_heights(history) -> dict:
-    """H1 and H2 over the last REST_WINDOW_S of ``history``: their means, their ranges
-    (largest minus smallest, m) and the passing ratio of the means. A mix that creeps
-    swings H1 by some millimetres within the window (a particle or two at the top of a
-    column behind the gate: at dx = 10 mm, 3 to 14 mm from 13 to 20 s), so the last
-    value alone can give H2 / H1 above 1 (1.11 there at 20 s, where the means give
-    0.97)."""
+    """H1 and H2 over the last REST_WINDOW_S of ``history`` (the rest test's window):
+    their means, their ranges (largest minus smallest, m) and the passing ratio of the
+    means. H1 jitters by some millimetres within the window (a particle or two at the
+    top of a column behind the gate: at dx = 10 mm and 10 ms steps, 3 to 14 mm over
+    0.5 s from 13 to 20 s), so the last value alone can give H2 / H1 above 1 (1.11
+    there at 20 s, where the means over 0.5 s give 0.97)."""
     w = _window(history)[1][:, 1:]
     h1, h2 = w.mean(axis=0)
     r1, r2 = w.max(axis=0) - w.min(axis=0)
