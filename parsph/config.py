@@ -382,6 +382,9 @@ SCHEMA: tuple[Param, ...] = (
           "band of div r about the free-surface threshold within which a particle keeps its "
           "side (0: none)", min=0.0, max=0.5),
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
+    Param("walls.keep_mix_out", bool, False, "",
+          "a matrix particle (mix, aggregate) that a step takes into a wall's lattice cell is "
+          "put back on the wall's surface, as a fibre end is (experimental: README)"),
     Param("fibres.length_m", float, 0.03, "m", "fibre length L0", min=0.0, min_inclusive=False),
     Param("fibres.diameter_m", float, 0.00055, "m", "fibre diameter d_f", min=0.0, min_inclusive=False),
     Param("fibres.density_kg_m3", float, 7850.0, "kg/m^3", "density of the fibre steel",

@@ -46,7 +46,7 @@ from decomposition import Distributor, ParticleSet
 
 from . import csr
 from . import operators as op
-from .fibres import hold_off_walls
+from .fibres import hold_off_walls, keep_off_walls
 from .kinds import FIBRE_END, WALL
 from .neighbours import build_neighbours
 from .preconditioner import preconditioner
@@ -107,6 +107,7 @@ class Physics:
     preconditioner: str = "two-level"  # of both CG solves (parsph.preconditioner)
     incremental_projection: bool = True  # the predictor carries the last pressure gradient
     rheology_from_prediction: bool = False  # gdot from the last viscous prediction, not u^n
+    keep_mix_out: bool = False  # matrix particles a step takes into a wall are put back on it
     free_surface_hysteresis: float = 0.15  # band of div r within which a particle keeps its side
 
 
@@ -388,6 +389,15 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         x_new -= (ph.shifting * h * dt * np.sqrt((v_new ** 2).sum(axis=1)))[:, None] * shift_direction(
             ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h,
             kind_a != WALL)
+    if ph.keep_mix_out:
+        # the walls' pressure alone lets the mix in: at rest, 7.7% of Mix 1's slump at the
+        # paper's spacing lies below the plate's surface, 192 particles below its top
+        # layer's centres; in the L-box at 10 mm two particles of a skin ended a spacing
+        # deep in the leg's wall, a pocket the pressure solve cannot converge on
+        rows = np.flatnonzero(moving & (ps["kind"] != FIBRE_END))
+        xm, vm = x_new[rows], v_new[rows]
+        keep_off_walls(xm, vm, rows, off, idx, r_ij, ph.dx, dt, kind_a == WALL, xa, v_a, normal_a, depth_a)
+        x_new[rows], v_new[rows] = xm, vm
     stretch = hold_off_walls(x_new, v_new, np.flatnonzero(ps["kind"] == FIBRE_END), ps.groups, ps.ids,
                              ph.fibre_length, dist.box, (off, idx, r_ij), ph.dx, dt,
                              (kind_a == WALL, xa, v_a, normal_a, depth_a))

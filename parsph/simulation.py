@@ -53,6 +53,7 @@ def physics_from_config(cfg) -> Physics:
         preconditioner=s.preconditioner,
         incremental_projection=s.incremental_projection,
         rheology_from_prediction=s.rheology_from_prediction,
+        keep_mix_out=cfg.walls.keep_mix_out,
         free_surface_hysteresis=s.free_surface_hysteresis,
     )
 

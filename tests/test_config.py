@@ -239,14 +239,14 @@ BAD_OVERRIDES = [
     ("hydrostatic", ["spacing=0.01"], "unknown key 'spacing'; did you mean 'spacing_m'?"),
     ("hydrostatic", ["solver.cg_max_iter=10"],
      "unknown key 'solver.cg_max_iter'; did you mean 'solver.cg_maxiter'?"),
-    ("hydrostatic", ["walls.friction=1"], "unknown key 'walls.friction'; keys in [walls]: slip"),
+    ("hydrostatic", ["walls.friction=1"], "unknown key 'walls.friction'; keys in [walls]: slip, keep_mix_out"),
     # unknown sections
     ("hydrostatic", ["flud.viscosity_pa_s=1"],
      "unknown section 'flud' in key 'flud.viscosity_pa_s'; did you mean 'fluid.viscosity_pa_s'?"),
     ("hydrostatic", ["numerics.order=2"],
      "unknown section 'numerics' in key 'numerics.order'; "
      "tables are: fluid, solver, walls, fibres, output, parallel, geometry"),
-    ("hydrostatic", ["walls=true"], "'walls' is a table, not a key; its keys: slip"),
+    ("hydrostatic", ["walls=true"], "'walls' is a table, not a key; its keys: slip, keep_mix_out"),
     # a geometry key of another case
     ("hydrostatic", ["geometry.tank_length_m=1"],
      "unknown key 'geometry.tank_length_m' for case 'hydrostatic'; "
