@@ -389,6 +389,9 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         x_new -= (ph.shifting * h * dt * np.sqrt((v_new ** 2).sum(axis=1)))[:, None] * shift_direction(
             ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h,
             kind_a != WALL)
+    # the walls at the start of the step, against which both the mix and the fibre ends
+    # are kept out of them
+    walls_now = (kind_a == WALL, xa, v_a, normal_a, depth_a)
     if ph.keep_mix_out:
         # the walls' pressure alone lets the mix in: at rest, 7.7% of Mix 1's slump at the
         # paper's spacing lies below the plate's surface, 192 particles below its top
@@ -396,11 +399,10 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         # deep in the leg's wall, a pocket the pressure solve cannot converge on
         rows = np.flatnonzero(moving & (ps["kind"] != FIBRE_END))
         xm, vm = x_new[rows], v_new[rows]
-        keep_off_walls(xm, vm, rows, off, idx, r_ij, ph.dx, dt, kind_a == WALL, xa, v_a, normal_a, depth_a)
+        keep_off_walls(xm, vm, rows, off, idx, r_ij, ph.dx, dt, *walls_now)
         x_new[rows], v_new[rows] = xm, vm
     stretch = hold_off_walls(x_new, v_new, np.flatnonzero(ps["kind"] == FIBRE_END), ps.groups, ps.ids,
-                             ph.fibre_length, dist.box, (off, idx, r_ij), ph.dx, dt,
-                             (kind_a == WALL, xa, v_a, normal_a, depth_a))
+                             ph.fibre_length, dist.box, (off, idx, r_ij), ph.dx, dt, walls_now)
     ps["x"], ps["v"] = x_new, v_new
 
     report = StepReport(dt, pre.iterations, vis_iters, pre.residual, vis.residual,

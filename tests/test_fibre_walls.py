@@ -179,8 +179,7 @@ def test_a_step_keeps_a_compressed_fibre_standing_on_the_floor_out_of_it():
     assert np.linalg.norm(hi - high) == pytest.approx(0.1 * L0_M, rel=0.1)
 
 
-@pytest.mark.parametrize("keep", [False, True])
-def test_walls_keep_mix_out_puts_a_mix_particle_below_the_floor_back_on_it(keep):
+def test_walls_keep_mix_out_puts_a_mix_particle_below_the_floor_back_on_it():
     """walls.keep_mix_out: a mix particle of a resting column 2 mm below the floor's
     surface, sinking at 5 cm/s, ends the step on the surface with no speed into it;
     without the option it stays below. Every other particle ends the step where it
@@ -188,7 +187,7 @@ def test_walls_keep_mix_out_puts_a_mix_particle_below_the_floor_back_on_it(keep)
     sets = ["spacing_m=0.01", "geometry.column_height_m=0.1", "geometry.box_width_m=0.1",
             "fluid.viscosity_pa_s=40"]
     runs = []
-    for option in (False, keep):
+    for option in (False, True):
         cfg = load_config("hydrostatic", sets + [f"walls.keep_mix_out={str(option).lower()}"])
         _, dist, ps, _ = initial_particles(cfg, MPI.COMM_SELF)
         ph = physics_from_config(cfg)
@@ -203,9 +202,7 @@ def test_walls_keep_mix_out_puts_a_mix_particle_below_the_floor_back_on_it(keep)
         order = np.argsort(out.ids)
         runs.append((out["x"][order], out["v"][order], int(np.flatnonzero(out.ids[order] == ps.ids[i])[0])))
     (x0, _, k), (x1, v1, _) = runs
-    if keep:
-        assert x1[k, 2] == pytest.approx(0.0, abs=1e-15) and v1[k, 2] >= 0.0
-    else:
-        assert x1[k, 2] < -1e-3
+    assert x0[k, 2] < -1e-3
+    assert x1[k, 2] == pytest.approx(0.0, abs=1e-15) and v1[k, 2] >= 0.0
     others = np.arange(len(x0)) != k
     np.testing.assert_array_equal(x1[others], x0[others])
