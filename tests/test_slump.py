@@ -45,15 +45,15 @@ def test_profile_volume_counts_a_cell_once_whatever_it_holds():
 
 
 def test_progress_text_gives_the_spread_and_its_growth_over_the_rest_window():
-    """A spread growing by 4 mm/s: 'spread 604 mm (+4.0 mm/s)' over the last 0.5 s (the
+    """A spread growing by 4 mm/s: 'spread 612 mm (+4.0 mm/s)' over the last 2 s (the
     rest test's window), whatever came before it; the L-box's line gives the front, H1
     and H2 in mm."""
     from parsph.cases import lbox
     cfg = load_config("slump-mix1", [], spacing=0.02)
-    t = np.arange(0.0, 3.01, 0.01)
+    t = np.arange(0.0, 5.001, 0.01)
     d = np.where(t < 2.0, 0.2 + 0.2 * t, 0.6 + 0.004 * (t - 2.0))
     history = [(ti, (di, di, di)) for ti, di in zip(t, d)]
-    assert slump.progress_text(history, cfg) == "spread 604 mm (+4.0 mm/s)"
+    assert slump.progress_text(history, cfg) == "spread 612 mm (+4.0 mm/s)"
     assert slump.progress_text(history[:1], cfg) == "spread 200 mm"
     assert slump.progress_text([], cfg) == ""
     cfg = load_config("lbox-mix1", [], spacing=0.02)
@@ -63,13 +63,42 @@ def test_progress_text_gives_the_spread_and_its_growth_over_the_rest_window():
 def test_fitted_growth_reads_a_creep_through_the_jitter():
     """A spread creeping by 1.4 mm/s, jittering by +-0.3 mm step by step (10 ms steps):
     its growth fitted over the last 2 s is 1.4 mm/s within 0.05, where a difference of
-    two values 0.5 s apart (the rest test's) may read anything in 1.4 +- 1.2 mm/s; with
-    fewer than three entries in the window, NaN."""
+    two values 0.5 s apart (the rest test's before) may read anything in 1.4 +- 1.2 mm/s;
+    with fewer than three entries in the window, NaN."""
     t = np.round(np.arange(0.0, 50.0001, 0.01), 10)
     jitter = np.where(np.arange(len(t)) % 2 == 0, 0.3e-3, -0.3e-3)
     d = 0.7 + 1.4e-3 * t + jitter
     assert slump.fitted_growth(t, d) == pytest.approx(1.4e-3, abs=5e-5)
     assert np.isnan(slump.fitted_growth(t[:2], d[:2]))
+
+
+def test_the_slump_rests_by_its_growth_fitted_over_two_seconds():
+    """The rest test reads the least-squares growth over the last 2 s against 1 mm/s. A
+    spread creeping by 1.4 mm/s whose jitter (+-0.3 mm, at random, 10 ms steps) lowers
+    its last value and raises the one 0.5 s before (a difference of 0.2 mm/s, which the
+    0.5 s test of before called rest, as it did Mix 1's slump creeping by 1.4 mm/s at
+    45.40 s) is not at rest; one creeping by 0.8 mm/s with the same jitter is, at its
+    last time; so is a still one; none is before the lift's end plus 2 s; a spread
+    that grew by 20 mm/s up to 0.6 s before the end (still over the last 0.5 s) is not."""
+    cfg = load_config("slump-mix1", [], spacing=0.02)
+    assert cfg.geometry.lift_time_s == 2.0
+    t = np.round(np.arange(0.0, 30.0001, 0.01), 10)
+    jitter = np.random.default_rng(3).choice([-0.3e-3, 0.3e-3], len(t))
+    jitter[-1], jitter[-51] = -0.3e-3, 0.3e-3
+
+    def history(d):
+        return [(ti, (di, di, di)) for ti, di in zip(t, d)]
+
+    creep = 0.7 + 1.4e-3 * t + jitter
+    assert (creep[-1] - creep[-51]) / 0.5 == pytest.approx(0.2e-3, abs=1e-9)
+    assert slump.at_rest(history(creep), cfg) is None
+    assert slump.at_rest(history(0.7 + 0.8e-3 * t + jitter), cfg) == pytest.approx(30.0)
+    still = history(0.7 + jitter)
+    assert slump.at_rest(still, cfg) == pytest.approx(30.0)
+    assert slump.at_rest(still[:399], cfg) is None
+    assert slump.at_rest(still[:401], cfg) == pytest.approx(4.0)
+    late = 0.7 + np.minimum(t, 29.4) * 0.02
+    assert slump.at_rest(history(late), cfg) is None
 
 
 def test_lbox_channel_formula_against_its_equation_integrated():

@@ -10,8 +10,8 @@ Metrics (EN 12350-8 and REFERENCES.md), from the footprint of the mix on the pla
 the spread diameter as the mean of two perpendicular diameters (the extents along x and
 y) and as the diameter of the footprint's area; t500 from the start of the lift until
 the mean diameter first reaches 500 mm; the final spread SF once the mean diameter grows
-by less than 1 mm/s (over the last ``REST_WINDOW_S``), the time of that rest, and the
-growth at the end fitted over the last ``GROWTH_FIT_WINDOW_S`` beside it.
+by less than 1 mm/s, its least-squares rate over the last ``REST_WINDOW_S``, the time of
+that rest, and that rate at the end of the run.
 """
 from __future__ import annotations
 
@@ -28,15 +28,13 @@ from .common import (MOVING, Estimate, least_squares_rate, lift_max_step, lift_s
                      set_lift_velocity)
 
 WALL_LAYERS = 3
-#: the spread is at rest when its mean diameter grew by less than REST_RATE_M_S over
-#: the last REST_WINDOW_S (EN 12350-8 reads the spread when the flow has stopped)
+#: the spread is at rest when its mean diameter grows by less than REST_RATE_M_S, the
+#: least-squares rate over the last REST_WINDOW_S (EN 12350-8 reads the spread when the
+#: flow has stopped). Not the difference of two values 0.5 s apart, as before: a step's
+#: jitter of the diameter (about 0.3 mm) moves that by about 1 mm/s, so that it called
+#: Mix 1's slump at rest at 45.40 s while its growth fitted over 2 s was 1.4 mm/s
 REST_RATE_M_S = 1e-3
-REST_WINDOW_S = 0.5
-#: the growth at the end reported beside the rest test's: the least-squares rate over
-#: this window, about which the difference over 0.5 s fluctuates (Mix 1's slump came to
-#: rest by the 0.5 s test at 45.40 s while its growth fitted over 2 s was 1.4 mm/s:
-#: the spread creeps, README)
-GROWTH_FIT_WINDOW_S = 2.0
+REST_WINDOW_S = 2.0
 T500_DIAMETER_M = 0.5
 
 
@@ -195,19 +193,21 @@ def _series(history):
 
 def _window_rate(history) -> tuple[float, float, float | None]:
     """(t, mean diameter) of the last entry and the diameter's growth over the last
-    REST_WINDOW_S, m/s (None with a single entry)."""
+    REST_WINDOW_S, m/s (:func:`fitted_growth`; None with fewer than three entries)."""
     t_end, d_end = history[-1][0], history[-1][1][0]
     # called every step: look up the start of the window, not the whole series
     k = bisect.bisect_left(history, t_end - REST_WINDOW_S, key=lambda h: h[0])
-    t0, d0 = history[k][0], history[k][1][0]
-    return t_end, d_end, ((d_end - d0) / (t_end - t0) if t_end > t0 else None)
+    if len(history) - k < 3:
+        return t_end, d_end, None
+    t, d = _series(history[k:])
+    return t_end, d_end, fitted_growth(t, d)
 
 
 def fitted_growth(t: np.ndarray, d: np.ndarray) -> float:
-    """The growth of the mean diameter ``d`` over the last GROWTH_FIT_WINDOW_S of the
-    times ``t``, m/s: its least-squares rate (NaN with fewer than three entries in the
+    """The growth of the mean diameter ``d`` over the last REST_WINDOW_S of the times
+    ``t``, m/s: its least-squares rate (NaN with fewer than three entries in the
     window)."""
-    last = t >= t[-1] - GROWTH_FIT_WINDOW_S
+    last = t >= t[-1] - REST_WINDOW_S
     if last.sum() < 3:
         return float("nan")
     return float(least_squares_rate(t[last], d[last]))
