@@ -142,27 +142,27 @@ def test_viscous_spread_against_huppert(tmp_path):
 def test_roussel_coussot_spread_comes_to_rest_at_paper_resolution(tmp_path):
     """Roussel & Coussot at the paper's dx = 6.15 mm (23,656 mix particles, 85,900 in
     all) on 2 ranks, tau0 = 200 Pa, released at once: the spread comes to rest (its
-    diameter grows by less than 1 mm/s over the last 0.5 s) and the run stops there, at a
-    radius within 5% of R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5) = 0.227 m, with the
-    mix's volume under its top kept within 5%. Measured: at rest at 3.34 s, -2.1%,
-    share 1.02, H/R 0.25 (584 steps, 162 s; 2.61 s and -2.6% before the neighbour lists
-    left out the pairs of two walls). Before the incremental projection this spread
-    crept by 5 mm/s at 5 s."""
+    diameter's least-squares growth over the last 2 s is below 1 mm/s) and the run stops
+    there, at a radius within 5% of R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5) =
+    0.227 m, with the mix's volume under its top kept within 5%. Measured: at rest at
+    4.01 s, -2.0%, share 1.02, H/R 0.25 (677 steps, 177 s; with the 0.5 s difference of
+    before, 3.34 s and -2.1%). Before the incremental projection this spread crept by
+    5 mm/s at 5 s."""
     out = tmp_path / "rc-paper"
-    run_mpi("run_case.py", 2, out, "slump-bingham", "--end-time", "4",
+    run_mpi("run_case.py", 2, out, "slump-bingham", "--end-time", "5",
             "--set", "fluid.yield_stress_pa=200", "geometry.lift_time_s=0",
             "output.interval_s=10", timeout=1500)
     s = json.loads((out / "summary.json").read_text())
     assert s["spacing_m"] == 0.00615 and s["fluid_particles"] == 23656
     assert s["at_rest"] is True
-    assert s["time_to_rest_s"] == pytest.approx(s["simulated_time_s"]) and s["simulated_time_s"] < 4
+    assert s["time_to_rest_s"] == pytest.approx(s["simulated_time_s"]) and s["simulated_time_s"] < 5
     assert abs(s["spread_radius_error"]) < 0.05, s["spread_radius_error"]
     assert abs(s["spread_profile_volume_share"] - 1) < 0.05, s["spread_profile_volume_share"]
     assert s["height_over_radius"] < 0.3
+    # the rest test's growth, fitted over the last 2 s from every step: under 1 mm/s, and
+    # the fit of the 400 entries the summary keeps (about three steps in five) within
+    # 0.05 mm/s of it
+    assert s["spread_growth_fit_m_s"] < 1e-3
     t, d = np.array(s["spread_history"]).T
-    late = t > t[-1] - 0.5
-    assert abs(d[late][-1] - d[late][0]) / (t[late][-1] - t[late][0]) < 1e-3  # m/s
-    # the growth fitted over the last 2 s, from every step: the fit of the 400 entries
-    # the summary keeps (two steps in three of the 584) within 0.05 mm/s
     last = t >= t[-1] - 2.0
     assert s["spread_growth_fit_m_s"] == pytest.approx(np.polyfit(t[last], d[last], 1)[0], abs=5e-5)
