@@ -103,11 +103,13 @@ def hydrostatic_plot(summary: dict, final_state: dict, path: Path) -> Path | Non
 
 def spread_plot(summary: dict, path: Path) -> Path | None:
     """The slump spread (mean of two perpendicular diameters) against time, with 500 mm
-    and t500 marked, the laboratory spread and t500 of the mix where known, and the
-    spread of a Newtonian fluid of the plastic viscosity released at once
+    and t500 marked, the rest test's window shaded where the run came to rest (the
+    growth fitted over it in the title), the laboratory spread and t500 of the mix where
+    known, and the spread of a Newtonian fluid of the plastic viscosity released at once
     (:func:`parsph.mixes.viscous_spread_radius`)."""
     if "spread_history" not in summary:
         return None
+    from .cases.slump import REST_WINDOW_S
     t, d = np.asarray(summary["spread_history"], dtype=float).T
     fig = Figure(figsize=(6, 4.2))
     ax = fig.add_subplot()
@@ -127,9 +129,19 @@ def spread_plot(summary: dict, path: Path) -> Path | None:
         ax.axhline(lab_sf * 1e3, color="k", lw=1, ls="--", label=f"lab spread {lab_sf * 1e3:.0f} mm")
     if lab_t500:
         ax.plot([lab_t500], [500], "s", color="k", mfc="none", label=f"lab t500 = {lab_t500:g} s")
+    rest = summary.get("time_to_rest_s")
+    at_rest = bool(summary.get("at_rest")) and rest is not None and np.isfinite(rest)
+    if at_rest:
+        ax.axvspan(rest - REST_WINDOW_S, rest, color="0.85",
+                   label=f"at rest at {rest:.1f} s: growth under 1 mm/s over the last {REST_WINDOW_S:g} s")
     ax.set_xlabel("time from the start of the lift (s)")
     ax.set_ylabel("spread diameter (mm)")
-    ax.set_title(f"{summary['case']}: final spread {summary.get('final_spread_m', float('nan')) * 1e3:.0f} mm")
+    title = f"{summary['case']}: " + ("SF" if at_rest else "spread at the end")
+    title += f" {summary.get('final_spread_m', float('nan')) * 1e3:.0f} mm"
+    growth = summary.get("spread_growth_fit_m_s")
+    if growth is not None and np.isfinite(growth):
+        title += f", growing {growth * 1e3:.3g} mm/s"
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     return _save(fig, path)

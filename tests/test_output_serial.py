@@ -175,6 +175,10 @@ def test_plots_of_the_slump_spread_and_the_fibres_in_shear(tmp_path):
          "lab_final_spread_m": 0.76, "lab_t500_s": 3.0}
     assert plots.spread_plot(s, tmp_path / "spread.png") == tmp_path / "spread.png"
     assert _ink(tmp_path / "spread.png") > 0.01
+    # at rest: the rest test's 2 s window shaded, which adds ink
+    s.update({"at_rest": True, "time_to_rest_s": 8.0, "spread_growth_fit_m_s": 0.9e-3})
+    assert plots.spread_plot(s, tmp_path / "spread-rest.png") == tmp_path / "spread-rest.png"
+    assert _ink(tmp_path / "spread-rest.png") > _ink(tmp_path / "spread.png") + 0.01
     assert plots.jeffery_plot(s, tmp_path / "none.png") is None
 
     cfg = load_config("shear-fibre").to_dict()
