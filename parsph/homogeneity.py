@@ -13,11 +13,21 @@ N = sum O_k):
 - Pearson's chi^2 = sum_k (O_k - E_k)^2 / E_k (the multinomial test, K - 1 degrees of
   freedom) and its p-value: above 0.05, the counts are consistent with a uniform spread
   within their sampling error.
+
+Settlement, the vertical segregation that the column segregation test (ASTM C1610)
+measures: each particle's height in the layer as a share of the layer's depth where it
+stands (0 at the plate, 1 at the top; :func:`parsph.cases.slump.relative_heights`), and
+for the aggregate and the fibre ends the shift of their mean height from the matrix's
+(the paste and mortar particles) with its sampling error
+s_matrix sqrt(1/n + 1/n_matrix): a component that sinks through the matrix has a
+negative shift, well beyond its sampling error.
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy import stats
+
+from .kinds import AGGREGATE, FIBRE_END, FLUID
 
 
 def zone_of(coordinate: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -55,3 +65,26 @@ def uniformity(observed: np.ndarray, share: np.ndarray) -> dict:
         "chi2_dof": dof,
         "chi2_p_value": float(stats.chi2.sf(chi2, dof)) if dof > 0 else float("nan"),
     }
+
+
+def settlement(relative_height: np.ndarray, kind: np.ndarray, dist) -> dict:
+    """The settlement statistics of the module docstring from the heights in the layer
+    ``relative_height`` of the local mix particles of kinds ``kind`` (summed over the
+    ranks of ``dist``): the matrix's count and mean height, and for the aggregate and the
+    fibre ends where there are any, their count, mean height, shift from the matrix's
+    and its sampling error."""
+    def moments(rows):
+        h = relative_height[rows]
+        n, s1, s2 = dist.sum(np.array([float(len(h)), h.sum(), (h * h).sum()]))
+        return n, (s1 / n if n else float("nan")), (s2 / n if n else float("nan"))
+
+    n_m, mean_m, sq_m = moments(kind == FLUID)
+    out = {"matrix": {"count": int(n_m), "relative_height_mean": float(mean_m)}}
+    sd_m = np.sqrt(max(sq_m - mean_m ** 2, 0.0)) * np.sqrt(n_m / max(n_m - 1, 1))
+    for name, code in (("aggregate", AGGREGATE), ("fibre_ends", FIBRE_END)):
+        n, mean, _ = moments(kind == code)
+        if n == 0:
+            continue
+        out[name] = {"count": int(n), "relative_height_mean": float(mean), "shift": float(mean - mean_m),
+                     "shift_sampling_error": float(sd_m * np.sqrt(1.0 / n + 1.0 / max(n_m, 1)))}
+    return out

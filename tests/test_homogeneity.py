@@ -7,7 +7,7 @@ from parsph.aggregates import mortar_density, tag_aggregates
 from parsph.cases.common import particle_fields
 from parsph.config import ConfigError, load_config
 from parsph.homogeneity import uniformity, zone_of
-from parsph.kinds import AGGREGATE, FLUID, WALL
+from parsph.kinds import AGGREGATE, FIBRE_END, FLUID, WALL
 
 
 def test_zones():
@@ -83,3 +83,52 @@ def test_aggregate_heavier_than_the_mix_allows_is_refused():
                                              "fluid.aggregate_density_kg_m3=4200"])
     with pytest.raises(ConfigError, match="aggregate_volume_fraction"):
         load_config("slump-mix1", overrides=["fluid.aggregate_volume_fraction=0.7"])
+
+
+def test_settlement_of_a_component_in_the_bottom_half_of_its_columns():
+    """A layer on a lattice of spacing dx over 10 x 10 plate columns of 2 dx, 3 to 6
+    particles deep by column: the k-th particle from the plate (centre (k + 1/2) dx) of a
+    column n deep is at relative height (k + 1/2)/n exactly (the top, half a spacing over
+    the highest centre, is n dx). Every third particle of the lower half of each column
+    is aggregate, every fifth of the upper half a fibre end: the shifts of their means
+    from the matrix's are the differences of those exact means, and the sampling error
+    s_matrix sqrt(1/n + 1/n_matrix)."""
+    from decomposition import Box, Distributor
+    from mpi4py import MPI
+
+    from parsph.cases.slump import SETTLEMENT_COLUMN_DX, relative_heights
+    from parsph.homogeneity import settlement
+
+    dx = 0.01
+    assert SETTLEMENT_COLUMN_DX == 2.0
+    x, rel, kind = [], [], []
+    for i in range(10):
+        for j in range(10):
+            n = 3 + (i + 2 * j) % 4
+            for k in range(n):
+                for a in range(2):
+                    for b in range(2):
+                        x.append(((2 * i + a + 0.5) * dx, (2 * j + b + 0.5) * dx, (k + 0.5) * dx))
+                        rel.append((k + 0.5) / n)
+                        m = len(rel)
+                        low = k + 0.5 < n / 2
+                        kind.append(AGGREGATE if low and m % 3 == 0 else
+                                    FIBRE_END if not low and m % 5 == 0 else FLUID)
+    x, rel, kind = np.array(x) - [0.1, 0.1, 0.0], np.array(rel), np.array(kind)
+    dist = Distributor(Box((-1, -1, -1), (1, 1, 1)), comm=MPI.COMM_SELF)
+    got = relative_heights(x, dx, dist)
+    assert got == pytest.approx(rel, abs=1e-12)
+    s = settlement(got, kind, dist)
+    matrix = rel[kind == FLUID]
+    assert s["matrix"] == {"count": len(matrix), "relative_height_mean": pytest.approx(matrix.mean(), abs=1e-12)}
+    for name, code in (("aggregate", AGGREGATE), ("fibre_ends", FIBRE_END)):
+        h = rel[kind == code]
+        assert s[name]["count"] == len(h)
+        assert s[name]["relative_height_mean"] == pytest.approx(h.mean(), abs=1e-12)
+        assert s[name]["shift"] == pytest.approx(h.mean() - matrix.mean(), abs=1e-12)
+        assert s[name]["shift_sampling_error"] == pytest.approx(
+            matrix.std(ddof=1) * np.sqrt(1 / len(h) + 1 / len(matrix)), rel=1e-12)
+    assert s["aggregate"]["shift"] < -10 * s["aggregate"]["shift_sampling_error"]
+    assert s["fibre_ends"]["shift"] > 5 * s["fibre_ends"]["shift_sampling_error"]
+    # a matrix alone: no components
+    assert set(settlement(got, np.full(len(got), FLUID), dist)) == {"matrix"}

@@ -51,6 +51,20 @@ def test_cone_lift_releases_the_mix(tmp_path):
     assert s["fibre_rings"]["count"] == s["fibres"]
     assert set(s["fibre_sections"]) == {"centre_normal_x", "mid_radius_radial_normal",
                                         "mid_radius_tangential_normal"}
+    # the settlement, from the columns the two ranks share, against the same statistics
+    # of the final state on one rank
+    from decomposition import Box, Distributor
+    from mpi4py import MPI
+
+    from parsph.cases.slump import relative_heights
+    from parsph.homogeneity import settlement
+    one = Distributor(Box((-1, -1, -1), (1, 1, 1)), comm=MPI.COMM_SELF)
+    serial = settlement(relative_heights(x[mix], 0.0185, one), kind[mix], one)
+    assert set(s["settlement"]) == {"matrix", "aggregate", "fibre_ends", "column_m"}
+    assert s["settlement"]["column_m"] == pytest.approx(0.037)
+    for name in ("matrix", "aggregate", "fibre_ends"):
+        for key, value in serial[name].items():
+            assert s["settlement"][name][key] == pytest.approx(value, rel=1e-9, abs=1e-12), (name, key)
     assert s["roussel_coussot_radius_m"] == pytest.approx(0.3795, abs=2e-3)
 
 
