@@ -16,7 +16,7 @@ N = sum O_k):
 
 Settlement, the vertical segregation that the column segregation test (ASTM C1610)
 measures: each particle's height in the layer as a share of the layer's depth where it
-stands (0 at the plate, 1 at the top; :func:`parsph.cases.slump.relative_heights`), and
+stands (0 at the floor, 1 at the top; :func:`relative_heights`), and
 for the aggregate and the fibre ends the shift of their mean height from the matrix's
 (the paste and mortar particles) with its sampling error
 s_matrix sqrt(1/n + 1/n_matrix): a component that sinks through the matrix has a
@@ -67,19 +67,66 @@ def uniformity(observed: np.ndarray, share: np.ndarray) -> dict:
     }
 
 
-def settlement(relative_height: np.ndarray, kind: np.ndarray, dist) -> dict:
-    """The settlement statistics of the module docstring from the heights in the layer
-    ``relative_height`` of the local mix particles of kinds ``kind`` (summed over the
-    ranks of ``dist``): the matrix's count and mean height, and for the aggregate and the
-    fibre ends where there are any, their count, mean height, shift from the matrix's
-    and its sampling error."""
+def _tops(ij, z):
+    """The distinct cells of ``ij`` (sorted) and the highest ``z`` in each."""
+    cells, at = np.unique(ij, axis=0, return_inverse=True)
+    top = np.full(len(cells), -np.inf)
+    np.maximum.at(top, at.ravel(), z)
+    return cells, top
+
+
+def column_tops(x, cell, dist) -> tuple[np.ndarray, np.ndarray]:
+    """The columns over the floor (the plane z = 0), cells of ``cell`` x ``cell`` m, that
+    hold any of the points ``x`` on any rank, as (i, j) rows sorted, and the highest z in
+    each; the same on every rank."""
+    # this rank's cells first: the rows gathered are cells, not particles
+    cells, top = _tops(np.floor(x[:, :2] / cell).astype(np.int64), x[:, 2])
+    rows = dist.concatenate(np.column_stack([cells.astype(np.float64), top]))
+    if len(rows) == 0:
+        return np.empty((0, 2), np.int64), np.empty(0)
+    return _tops(rows[:, :2].astype(np.int64), rows[:, 2])
+
+
+#: edge of the floor's columns over which a particle's height in the layer is read
+#: (:func:`relative_heights`), in spacings: a column of one spacing holds one to four
+#: particles of a late slump spread, whose highest is a poor gauge of the layer's top
+SETTLEMENT_COLUMN_DX = 2.0
+
+
+def relative_heights(x, dx, dist) -> np.ndarray:
+    """The height of each point of ``x`` in the layer, z / (z_top + dx/2), with the
+    floor (a slump's plate, an L-box's floor) at z = 0 and z_top the highest of the
+    points (on all ranks) in its column (:data:`SETTLEMENT_COLUMN_DX` spacings square):
+    about uniform on (0, 1) for any component of a well-mixed layer."""
+    cell = SETTLEMENT_COLUMN_DX * dx
+    cells, top = column_tops(x, cell, dist)
+    if len(x) == 0:
+        return np.empty(0)
+    ij = np.floor(x[:, :2] / cell).astype(np.int64)
+    lo = cells.min(axis=0)
+    span = int(cells[:, 1].max() - lo[1]) + 1
+    keys = (cells[:, 0] - lo[0]) * span + (cells[:, 1] - lo[1])  # sorted, as the rows are
+    at = np.searchsorted(keys, (ij[:, 0] - lo[0]) * span + (ij[:, 1] - lo[1]))
+    return x[:, 2] / (top[at] + 0.5 * dx)
+
+
+def settlement(x: np.ndarray, kind: np.ndarray, dx: float, dist) -> dict:
+    """The settlement statistics of the module docstring for the local mix particles at
+    ``x`` of kinds ``kind`` on a floor at z = 0, the lattice spacing ``dx`` (summed over
+    the ranks of ``dist``): the columns' edge ``column_m``, the matrix's count and mean
+    height in the layer (:func:`relative_heights`), and for the aggregate and the fibre
+    ends where there are any, their count, mean height, shift from the matrix's and its
+    sampling error."""
+    relative_height = relative_heights(x, dx, dist)
+
     def moments(rows):
         h = relative_height[rows]
         n, s1, s2 = dist.sum(np.array([float(len(h)), h.sum(), (h * h).sum()]))
         return n, (s1 / n if n else float("nan")), (s2 / n if n else float("nan"))
 
     n_m, mean_m, sq_m = moments(kind == FLUID)
-    out = {"matrix": {"count": int(n_m), "relative_height_mean": float(mean_m)}}
+    out = {"column_m": SETTLEMENT_COLUMN_DX * dx,
+           "matrix": {"count": int(n_m), "relative_height_mean": float(mean_m)}}
     sd_m = np.sqrt(max(sq_m - mean_m ** 2, 0.0)) * np.sqrt(n_m / max(n_m - 1, 1))
     for name, code in (("aggregate", AGGREGATE), ("fibre_ends", FIBRE_END)):
         n, mean, _ = moments(kind == code)

@@ -96,8 +96,7 @@ def test_settlement_of_a_component_in_the_bottom_half_of_its_columns():
     from decomposition import Box, Distributor
     from mpi4py import MPI
 
-    from parsph.cases.slump import SETTLEMENT_COLUMN_DX, relative_heights
-    from parsph.homogeneity import settlement
+    from parsph.homogeneity import SETTLEMENT_COLUMN_DX, relative_heights, settlement
 
     dx = 0.01
     assert SETTLEMENT_COLUMN_DX == 2.0
@@ -116,9 +115,9 @@ def test_settlement_of_a_component_in_the_bottom_half_of_its_columns():
                                     FIBRE_END if not low and m % 5 == 0 else FLUID)
     x, rel, kind = np.array(x) - [0.1, 0.1, 0.0], np.array(rel), np.array(kind)
     dist = Distributor(Box((-1, -1, -1), (1, 1, 1)), comm=MPI.COMM_SELF)
-    got = relative_heights(x, dx, dist)
-    assert got == pytest.approx(rel, abs=1e-12)
-    s = settlement(got, kind, dist)
+    assert relative_heights(x, dx, dist) == pytest.approx(rel, abs=1e-12)
+    s = settlement(x, kind, dx, dist)
+    assert s["column_m"] == 2 * dx
     matrix = rel[kind == FLUID]
     assert s["matrix"] == {"count": len(matrix), "relative_height_mean": pytest.approx(matrix.mean(), abs=1e-12)}
     for name, code in (("aggregate", AGGREGATE), ("fibre_ends", FIBRE_END)):
@@ -131,4 +130,4 @@ def test_settlement_of_a_component_in_the_bottom_half_of_its_columns():
     assert s["aggregate"]["shift"] < -10 * s["aggregate"]["shift_sampling_error"]
     assert s["fibre_ends"]["shift"] > 5 * s["fibre_ends"]["shift_sampling_error"]
     # a matrix alone: no components
-    assert set(settlement(got, np.full(len(got), FLUID), dist)) == {"matrix"}
+    assert set(settlement(x, np.full(len(x), FLUID), dx, dist)) == {"column_m", "matrix"}

@@ -101,3 +101,15 @@ def test_lbox_gate_lift_lets_the_mix_through_the_bars(tmp_path):
     assert agg["count"] == (kind == AGGREGATE).sum() > 0
     assert len(agg["zone_counts"]) == 5 and sum(agg["zone_counts"]) == agg["count"]
     assert s["fibre_zones"]["count"] == s["fibres"]
+    # the settlement over the floor, from the two ranks' columns, against the final state
+    # on one rank
+    from decomposition import Box, Distributor
+    from mpi4py import MPI
+
+    from parsph.homogeneity import settlement
+    one = Distributor(Box((-1, -1, -1), (1, 1, 1)), comm=MPI.COMM_SELF)
+    serial = settlement(x[mix], kind[mix], 0.02, one)
+    assert set(s["settlement"]) == set(serial) >= {"matrix", "aggregate", "column_m"}
+    for name in set(serial) - {"column_m"}:
+        for key, value in serial[name].items():
+            assert s["settlement"][name][key] == pytest.approx(value, rel=1e-9, abs=1e-12), (name, key)

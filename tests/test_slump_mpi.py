@@ -56,10 +56,9 @@ def test_cone_lift_releases_the_mix(tmp_path):
     from decomposition import Box, Distributor
     from mpi4py import MPI
 
-    from parsph.cases.slump import relative_heights
     from parsph.homogeneity import settlement
     one = Distributor(Box((-1, -1, -1), (1, 1, 1)), comm=MPI.COMM_SELF)
-    serial = settlement(relative_heights(x[mix], 0.0185, one), kind[mix], one)
+    serial = settlement(x[mix], kind[mix], 0.0185, one)
     assert set(s["settlement"]) == {"matrix", "aggregate", "fibre_ends", "column_m"}
     assert s["settlement"]["column_m"] == pytest.approx(0.037)
     for name in ("matrix", "aggregate", "fibre_ends"):

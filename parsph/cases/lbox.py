@@ -402,9 +402,11 @@ def homogeneity(ps, dist, cfg) -> dict:
     """Fibre count and aggregate share per zone along the box against a uniform spread
     (:mod:`parsph.homogeneity`): the leg (x < 0) and TROUGH_ZONES lengths of the trough
     (a particle beyond its end counts in the last one); a zone's share is its volume of
-    the mix, a fibre counts in the zone of its midpoint."""
+    the mix, a fibre counts in the zone of its midpoint. And the settlement of the
+    aggregate and the fibre ends in the layer over the floor (the leg's and the
+    trough's)."""
     from ..fibres import fibre_pairs
-    from ..homogeneity import uniformity, zone_of
+    from ..homogeneity import settlement, uniformity, zone_of
     from ..kinds import AGGREGATE
 
     g = cfg.geometry
@@ -422,6 +424,7 @@ def homogeneity(ps, dist, cfg) -> dict:
     if dist.count(int(agg.sum())):
         observed = dist.sum(np.bincount(zone[agg], minlength=k).astype(float))
         out["aggregate_zones"] = uniformity(observed, share)
+    out["settlement"] = settlement(ps["x"][mix], ps["kind"][mix], cfg.spacing_m, dist)
     _, a, b = fibre_pairs(ps.groups, ps.ids)
     if dist.count(len(a)) == 0:
         return out

@@ -22,6 +22,7 @@ import numpy as np
 from decomposition import Box
 
 from ..geometry import lattice
+from ..homogeneity import column_tops, settlement
 from ..kinds import FIBRE_END, FLUID, WALL
 from ..mixes import spread_radius, viscous_spread_radius, viscous_spread_time
 from .common import (MOVING, Estimate, least_squares_rate, lift_max_step, lift_speed_m_s, particle_fields,
@@ -156,26 +157,6 @@ def spread(ps, dist, cfg) -> tuple[float, float, float]:
     return 0.5 * (ext[0] + ext[1]), 2.0 * np.sqrt(area / np.pi), 2.0 * rmax
 
 
-def _tops(ij, z):
-    """The distinct cells of ``ij`` (sorted) and the highest ``z`` in each."""
-    cells, at = np.unique(ij, axis=0, return_inverse=True)
-    top = np.full(len(cells), -np.inf)
-    np.maximum.at(top, at.ravel(), z)
-    return cells, top
-
-
-def column_tops(x, cell, dist) -> tuple[np.ndarray, np.ndarray]:
-    """The columns of the plate, cells of ``cell`` x ``cell`` m, that hold any of the
-    points ``x`` on any rank, as (i, j) rows sorted, and the highest z in each; the same
-    on every rank."""
-    # this rank's cells first: the rows gathered are cells, not particles
-    cells, top = _tops(np.floor(x[:, :2] / cell).astype(np.int64), x[:, 2])
-    rows = dist.concatenate(np.column_stack([cells.astype(np.float64), top]))
-    if len(rows) == 0:
-        return np.empty((0, 2), np.int64), np.empty(0)
-    return _tops(rows[:, :2].astype(np.int64), rows[:, 2])
-
-
 def profile_volume(ps, dist, cfg) -> float:
     """The volume under the top of the mix, m^3: over each dx x dx cell of the plate
     that holds mix, the height of its highest particle plus half a spacing. On the
@@ -185,29 +166,6 @@ def profile_volume(ps, dist, cfg) -> float:
     dx = cfg.spacing_m
     _, top = column_tops(ps["x"][ps["kind"] != WALL], dx, dist)
     return float(np.maximum(top + 0.5 * dx, 0.0).sum() * dx * dx)
-
-
-#: edge of the plate's columns over which a particle's height in the layer is read
-#: (:func:`relative_heights`), in spacings: a column of one spacing holds one to four
-#: particles of a late spread, whose highest is a poor gauge of the layer's top
-SETTLEMENT_COLUMN_DX = 2.0
-
-
-def relative_heights(x, dx, dist) -> np.ndarray:
-    """The height of each point of ``x`` in the layer, z / (z_top + dx/2), with the
-    plate's surface at z = 0 and z_top the highest of the points (on all ranks) in its
-    column of the plate (:data:`SETTLEMENT_COLUMN_DX` spacings square): about uniform
-    on (0, 1) for any component of a well-mixed layer."""
-    cell = SETTLEMENT_COLUMN_DX * dx
-    cells, top = column_tops(x, cell, dist)
-    if len(x) == 0:
-        return np.empty(0)
-    ij = np.floor(x[:, :2] / cell).astype(np.int64)
-    lo = cells.min(axis=0)
-    span = int(cells[:, 1].max() - lo[1]) + 1
-    keys = (cells[:, 0] - lo[0]) * span + (cells[:, 1] - lo[1])  # sorted, as the rows are
-    at = np.searchsorted(keys, (ij[:, 0] - lo[0]) * span + (ij[:, 1] - lo[1]))
-    return x[:, 2] / (top[at] + 0.5 * dx)
 
 
 def history(ps, dist, cfg):
@@ -353,7 +311,7 @@ def rest_state(ps, dist, cfg, radius: float) -> dict:
     radius ``radius`` (m), about the plate's centre; a particle beyond it counts in the
     outer ring."""
     from ..fibres import fibre_pairs, simulated_volume_fraction
-    from ..homogeneity import settlement, uniformity, zone_of
+    from ..homogeneity import uniformity, zone_of
     from ..kinds import AGGREGATE
     from ..orientation import ring_stats
     from ..section import concrete_section_area, section_factors
@@ -369,8 +327,7 @@ def rest_state(ps, dist, cfg, radius: float) -> dict:
     if dist.count(int(agg.sum())):
         observed = dist.sum(np.bincount(zone[agg], minlength=RINGS).astype(float))
         out["aggregate_rings"] = uniformity(observed, share)
-    out["settlement"] = settlement(relative_heights(ps["x"][mix], dx, dist), ps["kind"][mix], dist)
-    out["settlement"]["column_m"] = SETTLEMENT_COLUMN_DX * dx
+    out["settlement"] = settlement(ps["x"][mix], ps["kind"][mix], dx, dist)
     _, a, b = fibre_pairs(ps.groups, ps.ids)
     if dist.count(len(a)) == 0:
         return out
