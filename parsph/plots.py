@@ -9,7 +9,9 @@ the quantity:
 - the hydrostatic pressure against rho g (H - z);
 - the slump spread against time with t500 marked and the lab values beside it;
 - the fibre angles in simple shear against Jeffery's cot(phi) = cot(phi0) + gdot t;
-- the L-box front, H1 and H2 against time, with the channel formula's H1 at rest.
+- the L-box front, H1 and H2 against time, with the channel formula's H1 at rest;
+- the settlement: the heights in the layer of the matrix, the aggregate and the fibre
+  ends at the end of a slump, J-ring or L-box.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from .kinds import FLUID
+from .kinds import AGGREGATE, FIBRE_END, FLUID, WALL
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -220,4 +222,47 @@ def lbox_plot(summary: dict, path: Path) -> Path | None:
         if plc is not None and np.isfinite(plc):
             title += f" (Bingham layer at rest: {plc:.2f})"
     ax.set_title(title)
+    return _save(fig, path)
+
+
+def settlement_plot(summary: dict, final_state: dict, path: Path) -> Path | None:
+    """The distribution of the heights in the layer (:func:`parsph.homogeneity.relative_heights`)
+    of the matrix, the aggregate and the fibre ends in ``final_state``, each with its
+    mean, and their shifts from the matrix's (``settlement`` of ``summary``) in the
+    legend; None for a run without ``settlement`` or without an aggregate or fibres."""
+    sett = summary.get("settlement")
+    if not sett or "x" not in final_state or not ({"aggregate", "fibre_ends"} & set(sett)):
+        return None
+    from mpi4py import MPI
+
+    from decomposition import Box, Distributor
+
+    from .homogeneity import relative_heights
+
+    kind = final_state["kind"]
+    mix = kind != WALL
+    one = Distributor(Box((-1e3,) * 3, (1e3,) * 3), comm=MPI.COMM_SELF)
+    h = relative_heights(final_state["x"][mix], summary["spacing_m"], one)
+    kind = kind[mix]
+    bins = np.linspace(0.0, 1.0, 21)
+    fig = Figure(figsize=(6, 4.2))
+    ax = fig.add_subplot()
+    for name, code, color in (("matrix", FLUID, "0.3"), ("aggregate", AGGREGATE, "C1"),
+                              ("fibre_ends", FIBRE_END, "C3")):
+        if name not in sett:
+            continue
+        c = sett[name]
+        label = name.replace("_", " ") + f" ({c['count']})"
+        if "shift" in c:
+            label += f": shift {c['shift']:+.3f} +- {c['shift_sampling_error']:.3f}"
+        ax.hist(np.clip(h[kind == code], 0.0, 1.0), bins=bins, density=True, histtype="step", lw=1.5,
+                color=color, label=label)
+        ax.axvline(c["relative_height_mean"], color=color, lw=1, ls="--")
+    ax.set_xlabel("height in the layer: z over the top of its column (below the floor: at 0)")
+    ax.set_ylabel("share per unit height")
+    ax.set_title(f"{summary['case']}: settlement at t = {summary.get('simulated_time_s', float('nan')):.1f} s "
+                 "(dashed: means)")
+    ax.set_xlim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper center", framealpha=0.9)
     return _save(fig, path)

@@ -186,7 +186,8 @@ def render_run(run_dir: Path, flow=None, animation: bool = True) -> list[Path]:
                      plots.hydrostatic_plot(summary, final_state, out / "pressure.png"),
                      plots.spread_plot(summary, out / "spread.png"),
                      plots.jeffery_plot(summary, out / "fibre_angles.png"),
-                     plots.lbox_plot(summary, out / "lbox.png")):
+                     plots.lbox_plot(summary, out / "lbox.png"),
+                     plots.settlement_plot(summary, final_state, out / "settlement.png")):
             if path is not None:
                 written.append(path)
     return written

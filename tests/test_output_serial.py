@@ -200,3 +200,27 @@ def test_plots_of_the_slump_spread_and_the_fibres_in_shear(tmp_path):
     assert plots.lbox_plot(s, tmp_path / "lbox.png") == tmp_path / "lbox.png"
     assert _ink(tmp_path / "lbox.png") > 0.01
     assert plots.spread_plot(s, tmp_path / "none.png") is None
+
+
+def test_settlement_plot_of_a_layer_with_a_sunk_aggregate(tmp_path):
+    """The heights in the layer of a matrix and of an aggregate in the lower half of a
+    lattice layer: drawn beside the settlement of the summary; none without an
+    aggregate or fibres, or without the final state."""
+    from parsph import plots
+    from parsph.kinds import AGGREGATE, FLUID
+
+    dx = 0.01
+    g = (np.arange(20) + 0.5) * dx
+    x = np.array(np.meshgrid(g, g, g[:6], indexing="ij")).reshape(3, -1).T
+    kind = np.where((x[:, 2] < 0.03) & (np.arange(len(x)) % 2 == 0), AGGREGATE, FLUID).astype(np.int8)
+    final = {"x": x, "kind": kind}
+    sett = {"column_m": 0.02, "matrix": {"count": int((kind == FLUID).sum()), "relative_height_mean": 0.6},
+            "aggregate": {"count": int((kind == AGGREGATE).sum()), "relative_height_mean": 0.25,
+                          "shift": -0.35, "shift_sampling_error": 0.01}}
+    s = {"case": "slump-mix1", "spacing_m": dx, "simulated_time_s": 9.0, "settlement": sett}
+    assert plots.settlement_plot(s, final, tmp_path / "settlement.png") == tmp_path / "settlement.png"
+    assert _ink(tmp_path / "settlement.png") > 0.01
+    assert plots.settlement_plot(s, {}, tmp_path / "none.png") is None
+    assert plots.settlement_plot({**s, "settlement": {"matrix": sett["matrix"]}}, final,
+                                 tmp_path / "none.png") is None
+    assert plots.settlement_plot({"case": "dam-break"}, final, tmp_path / "none.png") is None
