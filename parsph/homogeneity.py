@@ -25,7 +25,6 @@ negative shift, well beyond its sampling error.
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 from .kinds import AGGREGATE, FIBRE_END, FLUID
 
@@ -39,6 +38,10 @@ def zone_of(coordinate: np.ndarray, edges: np.ndarray) -> np.ndarray:
 def uniformity(observed: np.ndarray, share: np.ndarray) -> dict:
     """The statistics of the module docstring for counts ``observed`` (K zones) against
     the zones' shares ``share`` of the mix (normalised here)."""
+    # here, not at the module's top: scipy.stats costs about 40 MB a rank to import, and
+    # the slump cases import this module for their column heights
+    from scipy import stats
+
     o = np.asarray(observed, dtype=float)
     w = np.asarray(share, dtype=float)
     w = w / w.sum()
