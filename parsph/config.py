@@ -768,7 +768,15 @@ def _build(case: str, changes: Mapping[str, Any], sources: Mapping[str, str] | N
     for s in SECTIONS:
         cls = CASES[case].geometry_class if s == "geometry" else _SECTION_CLASSES[s]
         kw[s] = cls(**{p.name: values[p.key] for p in params.values() if p.section == s})
-    return Config(**kw)
+    try:
+        return Config(**kw)
+    except ConfigError as e:
+        # a check of several keys (_cross_check): name the file that set the key it
+        # names, or else the file the configuration came from (there is at most one)
+        src = (sources or {}).get(e.key) or next(iter(set((sources or {}).values())), None)
+        if src:
+            raise ConfigError(f"{src}: {e.message}", e.key) from None
+        raise
 
 
 def _flatten_mapping(data: Mapping[str, Any]) -> list[tuple[str, Any]]:

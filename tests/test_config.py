@@ -374,6 +374,15 @@ def test_toml_file_errors(tmp_path):
     assert _error(f) == f"{f}: gravity_m_s2 = [0, 0, -9.81, 0]: expected 3 numbers (m/s^2)"
     f = write("date.toml", 'case = "dam-break"\nend_time_s = 1979-05-27\n')
     assert _error(f) == f"{f}: end_time_s = 1979-05-27: expected a number (s)"
+    # a check of several keys names the file too (found by the random files' test below);
+    # the same values from --set name no file
+    f = write("ring.toml", 'case = "jring-mix1"\n[geometry]\nbar_diameter_m = 1\n')
+    ring = ("geometry.bars = 16: bars of geometry.bar_diameter_m = 1.0 overlap on the ring of "
+            "geometry.ring_diameter_m = 0.3 (clear gap -0.941473 m)")
+    assert _error(f) == f"{f}: {ring}"
+    assert _error("jring-mix1", ["geometry.bar_diameter_m=1"]) == ring
+    f = write("cap.toml", 'case = "dam-break"\n[fluid]\nviscosity_cap_pa_s = 1e-4\n')
+    assert _error(f).startswith(f"{f}: fluid.viscosity_cap_pa_s = 0.0001: below the plastic viscosity")
     f = str(tmp_path / "missing.toml")
     assert _error(f) == f"cannot read config file {f!r}: No such file or directory"
     # the file's bad value is not reported when --set replaces it; a --set error has no file
