@@ -1337,6 +1337,15 @@ SLUMP_BODY_FORCE_DT = 0.25
 #: spread at 20 s moves by -0.3%, in 2,178 steps against 2,899 (README, Performance, "A
 #: longer step after the lift")
 SLUMP_BODY_FORCE_DT_AFTER_LIFT = 0.35
+#: the relative residual of both CG solves of the slump and the J-ring (the general 1e-8
+#: is kept for the verification cases, whose tests compare rank counts to 1e-8): from
+#: the 20 s state of Mix 1's slump, 14.0 pressure and 16.4 viscous iterations a step
+#: against 20.4 and 21.3 at 1e-8, and a warm-started pressure error of 1e-6 of the
+#: right-hand side moves the velocity by about 1e-6 m/s, a thousandth of the spread's
+#: creep. Mix 1's t500 moves by +0.7%, its spread at 20 s by -0.1%, SF by +1.4% (731.0
+#: mm at rest at 54.55 s against 720.7 mm at 46.52 s: the creep's rest time turns on
+#: small differences) (README, Performance, "Looser CG tolerances")
+SLUMP_CG_RTOL = 1e-6
 
 
 def _slump_geometry() -> list[Param]:
@@ -1371,7 +1380,8 @@ def _slump_mix(name: str):
         {**mix_changes(mix),
          # the paper's resolution: 23,581 particles in the 5.50 L cone
          "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT,
-         "solver.body_force_dt_after_lift": SLUMP_BODY_FORCE_DT_AFTER_LIFT},
+         "solver.body_force_dt_after_lift": SLUMP_BODY_FORCE_DT_AFTER_LIFT,
+         "solver.pressure_rtol": SLUMP_CG_RTOL, "solver.viscous_rtol": SLUMP_CG_RTOL},
         check=_check_slump,
         fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
     )
