@@ -771,9 +771,10 @@ def _build(case: str, changes: Mapping[str, Any], sources: Mapping[str, str] | N
     try:
         return Config(**kw)
     except ConfigError as e:
-        # a check of several keys (_cross_check): name the file that set the key it
-        # names, or else the file the configuration came from (there is at most one)
-        src = (sources or {}).get(e.key) or next(iter(set((sources or {}).values())), None)
+        # a check of several keys (_cross_check): name the file that set the key it is
+        # about, or else the file the configuration came from (there is at most one)
+        sources = sources or {}
+        src = sources.get(e.key) or next(iter(sources.values()), None)
         if src:
             raise ConfigError(f"{src}: {e.message}", e.key) from None
         raise
