@@ -751,7 +751,9 @@ def _flatten_config(cfg: Any) -> dict[str, Any]:
 
 def _build(case: str, changes: Mapping[str, Any], sources: Mapping[str, str] | None = None) -> Any:
     """Validate ``changes`` (dotted keys, already known) over the case defaults, in schema
-    order, and construct the Config (which runs the cross-key checks)."""
+    order, and construct the Config (which runs the cross-key checks). ``sources`` names
+    the file that set each key; its errors are reported with that file."""
+    sources = sources or {}
     params = case_params(case)
     flat = _defaults(case)
     flat.update(changes)
@@ -760,10 +762,7 @@ def _build(case: str, changes: Mapping[str, Any], sources: Mapping[str, str] | N
         try:
             values[k] = p.validate(flat[k])
         except ConfigError as e:
-            src = (sources or {}).get(k)
-            if src:
-                raise ConfigError(f"{src}: {e.message}", k) from None
-            raise
+            raise _from_file(e, sources.get(k), k) from None
     kw: dict[str, Any] = {p.name: values[p.key] for p in _TOP}
     for s in SECTIONS:
         cls = CASES[case].geometry_class if s == "geometry" else _SECTION_CLASSES[s]
@@ -771,13 +770,14 @@ def _build(case: str, changes: Mapping[str, Any], sources: Mapping[str, str] | N
     try:
         return Config(**kw)
     except ConfigError as e:
-        # a check of several keys (_cross_check): name the file that set the key it is
-        # about, or else the file the configuration came from (there is at most one)
-        sources = sources or {}
-        src = sources.get(e.key) or next(iter(sources.values()), None)
-        if src:
-            raise ConfigError(f"{src}: {e.message}", e.key) from None
-        raise
+        # a check of several keys (_cross_check): the file that set the key it is about,
+        # or else the file the configuration came from (there is at most one)
+        raise _from_file(e, sources.get(e.key) or next(iter(sources.values()), None), e.key) from None
+
+
+def _from_file(e: ConfigError, src: str | None, key: str | None) -> ConfigError:
+    """``e`` about ``key``, with the file ``src`` it came from named first (none: as it is)."""
+    return ConfigError(f"{src}: {e.message}", key) if src else e
 
 
 def _flatten_mapping(data: Mapping[str, Any]) -> list[tuple[str, Any]]:
@@ -1339,7 +1339,8 @@ SLUMP_BODY_FORCE_DT = 0.25
 #: longer step after the lift")
 SLUMP_BODY_FORCE_DT_AFTER_LIFT = 0.35
 #: the relative residual of both CG solves of the slump and the J-ring (the general 1e-8
-#: is kept for the verification cases, whose tests compare rank counts to 1e-8): from
+#: is kept for the verification cases and the L-boxes, whose figures were measured with
+#: it; the tests that compare rank counts set 1e-10 themselves): from
 #: the 20 s state of Mix 1's slump, 14.0 pressure and 16.4 viscous iterations a step
 #: against 20.4 and 21.3 at 1e-8, and a warm-started pressure error of 1e-6 of the
 #: right-hand side moves the velocity by about 1e-6 m/s, a thousandth of the spread's
