@@ -378,6 +378,10 @@ SCHEMA: tuple[Param, ...] = (
           "the apparent viscosity from the strain rate of the last step's viscous prediction "
           "instead of its projected velocity, whose particle-scale noise yields a resting plug "
           "(experimental: README, Performance)"),
+    Param("solver.neighbour_skin", float, 0.0, "",
+          "skin of the neighbour lists, in particle spacings: the lists are searched at "
+          "2h plus the skin and kept until a particle has moved by half of it (Verlet "
+          "lists; 0: a new search every step)", min=0.0, max=2.0),
     Param("solver.free_surface_hysteresis", float, 0.15, "",
           "band of div r about the free-surface threshold within which a particle keeps its "
           "side (0: none)", min=0.0, max=0.5),

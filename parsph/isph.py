@@ -48,11 +48,12 @@ from . import csr
 from . import operators as op
 from .fibres import hold_off_walls, keep_off_walls
 from .kinds import FIBRE_END, WALL
-from .neighbours import build_neighbours
+from .neighbours import build_neighbours, filter_neighbours
 from .pockets import describe as describe_pockets, ungrounded
 from .preconditioner import preconditioner
 from .rheology import apparent_viscosity
 from .timing import PhaseTimer
+from .verlet import VerletLists
 
 #: |grad C| h above which a particle is on the free surface: about 0.43 to 0.64 on a
 #: flat surface, at a corner and at an edge beside a wall; below 0.04 one layer in
@@ -240,39 +241,61 @@ def active_particles(ps: ParticleSet, dist: Distributor, reach: float) -> np.nda
 
 
 def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
-         timer: PhaseTimer | None = None) -> tuple[ParticleSet, StepReport]:
+         timer: PhaseTimer | None = None, lists: VerletLists | None = None
+         ) -> tuple[ParticleSet, StepReport]:
     """Advance the owned particles ``ps`` by ``dt``; returns the new owned set. Walls far
     from the mix (:func:`active_particles`) sit the step out and only move with their
     prescribed velocity. ``timer`` (:class:`parsph.timing.PhaseTimer`) collects the wall
-    time of each phase."""
+    time of each phase. With ``lists`` (:class:`parsph.verlet.VerletLists`) the
+    neighbour search, the halo, the choice of the active walls and the migration are
+    made only when the lists expire; the particles then come back in the order they
+    went in, the active ones first."""
     tm = PhaseTimer() if timer is None else timer
     tm.start()
     if ph.rheology_from_prediction and PREDICTED not in ps:
         # a fresh set, or a checkpoint written without the option: no prediction yet
         ps[PREDICTED] = ps["v"].copy()
-    active = active_particles(ps, dist, 2.0 * ph.h)
+    reuse = lists is not None and lists.ready
+    if reuse:
+        # the order the last step returned: the active particles first
+        n_active = lists.n_active
+        keep = np.zeros(len(ps), bool)
+        keep[:n_active] = True
+    else:
+        keep = active_particles(ps, dist, 2.0 * ph.h + (0.0 if lists is None else lists.skin_m))
     idle = None
-    if not dist.count(int(active.sum())) == dist.count(len(ps)):
-        idle = ps.take(np.flatnonzero(~active))
+    if (not keep.all()) if reuse else not dist.count(int(keep.sum())) == dist.count(len(ps)):
+        idle = ps.take(np.flatnonzero(~keep))
+        ps = ps.take(np.flatnonzero(keep))
+        x_seen = np.concatenate([ps["x"], idle["x"]])
         idle["x"] = idle["x"] + dt * idle["v"]
-        ps = ps.take(np.flatnonzero(active))
-    ps, report = _step_active(ps, dist, ph, dt, tm)
+    else:
+        x_seen = ps["x"]
+    ps, report = _step_active(ps, dist, ph, dt, tm, lists, x_seen)
     if idle is not None:
         ps = ParticleSet.concatenate([ps, idle])
     tm.lap("corrector")
     # 7. migration
-    ps = dist.migrate(ps)
+    if lists is None or lists.expired(ps["x"], dist):
+        ps = dist.migrate(ps)
+        if lists is not None:
+            lists.clear()
     tm.lap("migration")
     return ps, report
 
 
 def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
-                 tm: PhaseTimer) -> tuple[ParticleSet, StepReport]:
+                 tm: PhaseTimer, lists: VerletLists | None = None,
+                 x_seen: np.ndarray | None = None) -> tuple[ParticleSet, StepReport]:
     n = len(ps)
     h, support = ph.h, 2.0 * ph.h
+    reuse = lists is not None and lists.ready
 
     # 1. neighbours and free surface
-    dist.build_halo(ps, support)
+    if reuse:
+        dist.halo = lists.halo
+    else:
+        dist.build_halo(ps, support + (0.0 if lists is None else lists.skin_m))
     gh = dist.ghosts(ps, GHOST_FIELDS + ([PREDICTED] if ph.rheology_from_prediction else []))
     xa = np.concatenate([ps["x"], gh["x"]])
     vol_a = np.concatenate([ps["vol"], gh["vol"]])
@@ -281,7 +304,13 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # a wall's row needs its fluid neighbours only (its pressure row couples to the
     # fluid alone, its viscous row is known): the pairs of two walls are left out, half
     # of a slump's pairs once the spread covers the plate
-    off, idx, r_ij = build_neighbours(xa, support, n, skip=kind_a == WALL)
+    if lists is None:
+        off, idx, r_ij = build_neighbours(xa, support, n, skip=kind_a == WALL)
+    else:
+        if not reuse:
+            cand_off, cand_idx, _ = build_neighbours(xa, support + lists.skin_m, n, skip=kind_a == WALL)
+            lists.keep(cand_off, cand_idx, dist.halo, n, ps["x"] if x_seen is None else x_seen)
+        off, idx, r_ij = filter_neighbours(lists.offsets, lists.indices, xa, support)
     tm.lap("neighbours")
     divr, gc, corr, vsum = op.support_sums(off, idx, r_ij, xa, vol_a, h, ph.dx)
     gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h

@@ -56,7 +56,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["build_neighbours", "pairs_brute_force"]
+__all__ = ["build_neighbours", "filter_neighbours", "pairs_brute_force"]
 
 # Relative widening of the cell edge over the search radius, so that floating
 # point rounding in the cell assignment cannot hide a pair at distance just
@@ -266,6 +266,33 @@ def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
     return offsets, indices[:total], sq[:total]
 
 
+@njit(cache=True, fastmath=False)
+def _filter_kernel(cand_off, cand_idx, x, r2):
+    """The candidates of each row within ``sqrt(r2)``, in the candidates' order, with
+    the pair test and the distance of :func:`_scan_range` (so the same pairs and the
+    same distances as a fresh search at ``x``)."""
+    n_query = cand_off.shape[0] - 1
+    offsets = np.zeros(n_query + 1, dtype=np.int64)
+    indices = np.empty(cand_idx.shape[0], dtype=np.int64)
+    dist = np.empty(cand_idx.shape[0], dtype=np.float64)
+    pos = 0
+    for i in range(n_query):
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        for k in range(cand_off[i], cand_off[i + 1]):
+            j = cand_idx[k]
+            d0 = xi0 - x[j, 0]
+            d1 = xi1 - x[j, 1]
+            d2 = xi2 - x[j, 2]
+            s = d0 * d0 + d1 * d1 + d2 * d2
+            indices[pos] = j
+            dist[pos] = s
+            pos += s < r2
+        offsets[i + 1] = pos
+    for k in range(pos):
+        dist[k] = math.sqrt(dist[k])
+    return offsets, indices[:pos], dist[:pos]
+
+
 # ---------------------------------------------------------------------------
 # Python API
 # ---------------------------------------------------------------------------
@@ -407,6 +434,31 @@ def build_neighbours(x, radius, n_query, skip=None):
     xmin, cell, (ncx, ncy, ncz), span = _grid(x, radius)
     return _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
                               span, skip)
+
+
+def filter_neighbours(cand_offsets, cand_indices, x, radius):
+    """The neighbour lists at the points ``x`` from candidate lists found at nearby
+    positions, in the CSR form of :func:`build_neighbours`.
+
+    ``cand_offsets``, ``cand_indices`` (CSR, any integer type) are the lists of a search
+    of radius ``radius + skin`` at positions ``x_ref``. While no point has moved by
+    more than ``skin / 2`` since, every pair with ``|x_i - x_j| < radius`` is among
+    the candidates (the triangle inequality), so this pass, which keeps the candidates
+    within ``radius`` in their order, gives the pairs of a fresh search at ``x``, with
+    the same pair test and the same distances; only the order within a row may differ.
+    Verlet lists (Verlet 1967); the skin trades a longer list for searches made only
+    every few steps. The candidates' ``skip`` rule carries over, as no pair is added.
+    """
+    radius = float(radius)
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be finite and positive, got {radius}")
+    if not (isinstance(x, np.ndarray) and x.dtype == np.float64 and x.ndim == 2
+            and x.shape[1] == 3 and x.flags.c_contiguous):
+        raise ValueError("x must be a C-contiguous float64 array of shape (n, 3)")
+    cand_offsets = np.ascontiguousarray(cand_offsets, dtype=np.int64)
+    if len(cand_offsets) - 1 > len(x):
+        raise ValueError(f"{len(cand_offsets) - 1} candidate rows for {len(x)} points")
+    return _filter_kernel(cand_offsets, np.ascontiguousarray(cand_indices), x, radius * radius)
 
 
 def pairs_brute_force(x, radius, n_query, skip=None):

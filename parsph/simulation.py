@@ -28,6 +28,7 @@ from .neighbours import build_neighbours
 from .progress import LOG_NAME, Progress
 from .snapshots import SNAPSHOT_FIELDS, XDMF_NAME, SnapshotSeries, local_fibres, write_state
 from .timing import PhaseTimer
+from .verlet import VerletLists
 
 
 def physics_from_config(cfg) -> Physics:
@@ -117,7 +118,8 @@ REBALANCE_EVERY = 20
 #: drift, fibres that changed rank in a step, recuts of the slabs; and the stretch a
 #: fibre gets in one step before its length constraint
 RECORD_KEYS = ("invariant_checks", "fibre_length_error_max", "mass_drift_max",
-               "fibre_slab_crossings", "rebalances", "fibre_stretch_per_step_max")
+               "fibre_slab_crossings", "rebalances", "fibre_stretch_per_step_max",
+               "neighbour_searches")
 
 #: the cost of a wall particle in a step relative to a fluid one (walls join the
 #: neighbour search but carry no viscous unknowns and light pressure rows)
@@ -239,6 +241,8 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
     case_text = ((lambda: case.progress_text(state.history, cfg))
                  if hasattr(case, "progress_text") else None)
     health_s = 0.0  # wall seconds in the checks, this rank, this run segment
+    skin = cfg.solver.neighbour_skin * cfg.spacing_m
+    lists = VerletLists(skin) if skin > 0 else None
     timer.start()
     while state.t < cfg.end_time_s * (1 - 1e-12) and (cfg.solver.max_steps == 0
                                                        or state.steps < cfg.solver.max_steps):
@@ -257,10 +261,13 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
         before = ParticleSet(dict(state.ps.items()))
         t_new, steps_new = state.t + dt, state.steps + 1
         cg_failure = None
+        searched = lists is None or not lists.ready
         try:
-            ps, rep = step(state.ps, state.dist, ph_now, dt, timer)
+            ps, rep = step(state.ps, state.dist, ph_now, dt, timer, lists)
         except CGFailure as e:  # raised on every rank alike
             ps, rep, cg_failure = before, None, e
+            if lists is not None:
+                lists.clear()
         if fault is not None:
             ps, injected = fault.inject(ps, comm.rank, steps_new, state.dist.box, 2.0 * ph.h,
                                         cfg.fibres.length_m, ph.cg_maxiter)
@@ -281,6 +288,7 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
             raise RunFailure(message)
         state.ps, state.t, state.steps = ps, t_new, steps_new
         x["invariant_checks"] += 1
+        x["neighbour_searches"] += int(searched)
         x["fibre_length_error_max"] = max(x["fibre_length_error_max"], verdict.length_error)
         x["mass_drift_max"] = max(x["mass_drift_max"], verdict.mass_drift)
         x["fibre_slab_crossings"] += verdict.fibre_arrivals
@@ -293,6 +301,11 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
         state.v_iters.append(rep.viscous_iterations)
         timer.lap("other")
         if state.steps % REBALANCE_EVERY == 0:
+            if lists is not None and lists.ready:
+                # kept lists let particles stand beyond their slabs: home first; the
+                # new order below needs a new search anyway
+                state.ps = state.dist.migrate(state.ps)
+                lists.clear()
             state.ps, moved = state.dist.rebalance(state.ps, work(state.ps))
             x["rebalances"] += int(moved)
             # neighbours in space near in memory again (decomposition.locality): the
@@ -396,7 +409,7 @@ def summarise(cfg, state: RunState, ph: Physics, version: str, snapshots: int,
         summary["snapshot_bytes_per_particle"] = snapshot_s[-1][0] / n_total
         summary["snapshot_write_s_median"] = float(np.median([s for _, s in snapshot_s]))
     summary.update({k: state.extra.get(k, 0) for k in ("invariant_checks", "mass_drift_max",
-                                                       "rebalances")})
+                                                       "rebalances", "neighbour_searches")})
     summary["health_check_s"] = health_s
     summary["health_check_share"] = health_s / segment_s if segment_s > 0 else 0.0
     if summary["fibres"]:

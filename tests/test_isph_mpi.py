@@ -84,6 +84,30 @@ def test_n_ranks_equal_one_rank(tmp_path, case, nprocs, sets):
         assert err < 1e-8, (k, err)
 
 
+@pytest.mark.parametrize("case,nprocs,sets", [
+    ("dam-break", 1, DAM_CI),
+    ("dam-break", 3, DAM_CI),
+    ("poiseuille-bingham", 2, ["fluid.yield_stress_pa=15"]),
+])
+def test_kept_neighbour_lists_change_the_rounding_alone(tmp_path, case, nprocs, sets):
+    """Lists kept over steps with a skin (parsph.verlet) give the run of a new search
+    every step to 1e-8 relative after 12 steps (CG tolerances 1e-10), with fewer
+    searches: the same pairs, summed in another order. The dam break leaves walls out of
+    the step (the floor ahead of the column) and its particles cross the slab faces of 3
+    ranks between searches."""
+    args = ["solver.max_steps=12", *EXACT, *sets]
+    fresh, f0 = _run(tmp_path, "fresh", nprocs, case, *args)
+    kept, f1 = _run(tmp_path, "kept", nprocs, case, *args, "solver.neighbour_skin=0.5")
+    assert fresh["neighbour_searches"] == 12 and kept["steps"] == 12
+    assert kept["neighbour_searches"] < 12, kept["neighbour_searches"]
+    for k in ("viscous_cg_iterations_mean", "pressure_cg_iterations_mean"):
+        assert abs(kept[k] - fresh[k]) <= 1.0, (k, kept[k], fresh[k])
+    for k in ("x", "v", "p"):
+        a, b = f0[k][()], f1[k][()]
+        err = np.abs(a - b).max() / np.abs(a).max()
+        assert err < 1e-8, (k, err)
+
+
 def test_dam_break_front_against_martin_moyce(tmp_path):
     """Water column a = 0.1 m, 2a high, dx = 1 cm (10 particles across), to T = 3.5.
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from parsph.kernels import dwdr_wendland, f_wendland, w_wendland
-from parsph.neighbours import build_neighbours, pairs_brute_force
+from parsph.neighbours import build_neighbours, filter_neighbours, pairs_brute_force
 
 H_VALUES = [0.013, 0.5, 1.0, 3.7]
 
@@ -326,3 +326,78 @@ def test_input_validation():
     bad[3, 1] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         build_neighbours(bad, 0.1, 10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_filtered_candidates_match_a_fresh_search(seed):
+    """Candidates of radius r + s at some positions, filtered at positions each moved by
+    up to s/2 (some by exactly s/2), give the pairs and the distances of the brute force
+    at the new positions, with the skip rule of the search; moved by more, pairs go
+    missing (so the test can fail)."""
+    rng = np.random.default_rng(seed)
+    n, n_query = 3000, 2500
+    x0 = rng.random((n, 3))
+    radius, skin = _radius_for(n, 40), 0.02
+    skip = rng.random(n) < 0.3
+    cand = build_neighbours(x0, radius + skin, n_query, skip=skip)
+    step = rng.normal(size=(n, 3))
+    step *= (0.5 * skin * rng.random(n) ** 0.3 / np.linalg.norm(step, axis=1))[:, None]
+    step[::7] *= 0.5 * skin / np.linalg.norm(step[::7], axis=1)[:, None]
+    x = np.ascontiguousarray(x0 + step)
+    off, idx, dist = _ascending(*filter_neighbours(cand[0], cand[1].astype(np.int32), x, radius))
+    off_b, idx_b, dist_b = pairs_brute_force(x, radius, n_query, skip=skip)
+    np.testing.assert_array_equal(off, off_b)
+    np.testing.assert_array_equal(idx, idx_b)
+    np.testing.assert_array_equal(dist, dist_b)
+    far = np.ascontiguousarray(x0 + 4.0 * step)
+    assert filter_neighbours(cand[0], cand[1], far, radius)[0][-1] < pairs_brute_force(
+        far, radius, n_query, skip=skip)[0][-1]
+
+
+def test_filter_input_validation():
+    x = np.zeros((4, 3))
+    off, idx = np.zeros(5, np.int64), np.empty(0, np.int64)
+    with pytest.raises(ValueError, match="radius"):
+        filter_neighbours(off, idx, x, 0.0)
+    with pytest.raises(ValueError, match="float64"):
+        filter_neighbours(off, idx, x.astype(np.float32), 1.0)
+    with pytest.raises(ValueError, match="candidate rows"):
+        filter_neighbours(np.zeros(6, np.int64), idx, x, 1.0)
+
+
+class _OneRank:
+    """What VerletLists.expired asks of a Distributor, on one rank."""
+
+    def __init__(self, periodic):
+        from decomposition import Box
+        self.box = Box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), periodic)
+
+    def max(self, data, empty=-np.inf):
+        return float(np.max(data)) if len(data) else empty
+
+
+def test_kept_lists_expire_at_half_the_skin_and_at_a_periodic_face():
+    from parsph.verlet import VerletLists
+
+    class Halo:
+        n_ghosts = 0
+
+    x = np.array([[0.5, 0.5, 0.5], [0.995, 0.5, 0.5]])
+    lists = VerletLists(0.04)
+    assert not lists.ready and lists.expired(x, _OneRank((False,) * 3))
+    lists.keep(np.array([0, 1, 2]), np.array([1, 0]), Halo(), 2, x)
+    assert lists.ready and lists.indices.dtype == np.int32
+    moved = x.copy()
+    moved[0, 2] += 0.0199
+    assert not lists.expired(moved, _OneRank((False,) * 3))
+    moved[0, 2] += 0.0002
+    assert lists.expired(moved, _OneRank((False,) * 3))
+    # 0.015 on, past the face x = 1 (under half the skin): a non-periodic box keeps the lists,
+    # a periodic one renews them, so that the migration wraps the particle
+    crossed = x.copy()
+    crossed[1, 0] = 1.01
+    assert not lists.expired(crossed, _OneRank((False,) * 3))
+    assert lists.expired(crossed, _OneRank((True, False, False)))
+    assert lists.searches == 1
+    with pytest.raises(ValueError, match="positive"):
+        VerletLists(0.0)
