@@ -1352,6 +1352,12 @@ SLUMP_BODY_FORCE_DT_AFTER_LIFT = 0.35
 #: mm at rest at 54.55 s against 720.7 mm at 46.52 s: the creep's rest time turns on
 #: small differences) (README, Performance, "Looser CG tolerances")
 SLUMP_CG_RTOL = 1e-6
+#: the skin of the slump's and the J-ring's neighbour lists, in spacings (parsph.verlet):
+#: after the lift the mix moves by a few hundredths of a spacing a step, so a search
+#: serves about 5 steps (465 searches in Mix 1's 2,178 steps to 20 s); the lists hold the
+#: pairs of a search every step, so the run differs by rounding alone (t500 by 1e-11)
+#: (README, Performance, "Neighbour lists kept over steps")
+SLUMP_NEIGHBOUR_SKIN = 0.5
 
 
 def _slump_geometry() -> list[Param]:
@@ -1387,7 +1393,8 @@ def _slump_mix(name: str):
          # the paper's resolution: 23,581 particles in the 5.50 L cone
          "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT,
          "solver.body_force_dt_after_lift": SLUMP_BODY_FORCE_DT_AFTER_LIFT,
-         "solver.pressure_rtol": SLUMP_CG_RTOL, "solver.viscous_rtol": SLUMP_CG_RTOL},
+         "solver.pressure_rtol": SLUMP_CG_RTOL, "solver.viscous_rtol": SLUMP_CG_RTOL,
+         "solver.neighbour_skin": SLUMP_NEIGHBOUR_SKIN},
         check=_check_slump,
         fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
     )

@@ -3,7 +3,9 @@ r"""One step of projection ISPH for the regularised Bingham fluid.
 The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
 
 1. neighbours: halo of width 2h, CSR neighbour lists of owned + ghost particles, free
-   surface from div r (Lee et al. 2008);
+   surface from div r (Lee et al. 2008); with ``solver.neighbour_skin`` the halo and
+   the lists of a search 2h plus the skin wide serve until a particle has moved by half
+   the skin, and each step keeps the pairs within 2h (:mod:`parsph.verlet`);
 2. rheology: shear rate from the corrected velocity gradient of :math:`u^n` (of the last
    step's viscous prediction :math:`u^*` with ``solver.rheology_from_prediction``),
    apparent Bingham viscosity (:mod:`parsph.rheology`);
@@ -30,7 +32,8 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
    surface (:func:`shift_direction`) and not on fibre ends (they follow the flow); the
    fibres are then restored to their length with no end in a wall
    (:func:`parsph.fibres.hold_off_walls`);
-7. migration of the particles to their new owners.
+7. migration of the particles to their new owners (with kept lists, only when they
+   expire).
 
 The physics asks the :class:`decomposition.Distributor` for halos and reductions and
 never calls MPI itself.

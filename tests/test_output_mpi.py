@@ -185,6 +185,27 @@ def test_restart_other_rank_count(tmp_path, runs, nprocs):
     assert s["ranks"] == nprocs and s["steps"] == 2 * N
 
 
+def test_restart_with_kept_lists_agrees_to_rounding(tmp_path):
+    """With the neighbour lists kept over steps (solver.neighbour_skin, parsph.verlet)
+    a restart searches anew where the uninterrupted run filters the lists it kept: the
+    same pairs, summed in another order, so N steps, a restart and N more agree with 2N
+    steps to 1e-8 (not bit for bit), each with fewer searches than steps."""
+    def go(steps, *args, sets=()):
+        run_mpi("run_output.py", 2, *args, "--quiet", "--set", *sets, "solver.neighbour_skin=0.5",
+                f"solver.max_steps={steps}", timeout=400)
+
+    full, d = tmp_path / "full", tmp_path / "restarted"
+    go(2 * N, "--fibres", "5", "run", "dam-break", "--out", full, sets=BASE[2:])
+    go(N, "--fibres", "5", "run", "dam-break", "--out", d, sets=BASE[2:])
+    go(2 * N, "run", "--restart", d)
+    err = rel_errors(full / "final_state.h5", d / "final_state.h5")
+    print("restart with kept lists vs 2N steps:", err)
+    assert all(e < 1e-8 for e in err.values()), err
+    a, b = (json.loads((p / "summary.json").read_text()) for p in (full, d))
+    assert a["steps"] == b["steps"] == 2 * N
+    assert a["neighbour_searches"] < 2 * N and b["neighbour_searches"] < 2 * N, (a, b)
+
+
 def test_interrupted_checkpoint_keeps_the_previous_one(tmp_path, runs):
     """Kill every rank in the middle of writing the second checkpoint (step 6): the
     first (step 3) stays whole and readable, and a restart from it reaches step 12
