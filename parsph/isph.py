@@ -311,8 +311,9 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         off, idx, r_ij = build_neighbours(xa, support, n, skip=kind_a == WALL)
     else:
         if not reuse:
-            cand_off, cand_idx, _ = build_neighbours(xa, support + lists.skin_m, n, skip=kind_a == WALL)
-            lists.keep(cand_off, cand_idx, dist.halo, n, ps["x"] if x_seen is None else x_seen)
+            # the search's own arrays (its int64 indices, its distances) end here
+            lists.keep(*build_neighbours(xa, support + lists.skin_m, n, skip=kind_a == WALL)[:2],
+                       dist.halo, n, ps["x"] if x_seen is None else x_seen)
         off, idx, r_ij = filter_neighbours(lists.offsets, lists.indices, xa, support)
     tm.lap("neighbours")
     divr, gc, corr, vsum = op.support_sums(off, idx, r_ij, xa, vol_a, h, ph.dx)

@@ -270,11 +270,27 @@ def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
 def _filter_kernel(cand_off, cand_idx, x, r2):
     """The candidates of each row within ``sqrt(r2)``, in the candidates' order, with
     the pair test and the distance of :func:`_scan_range` (so the same pairs and the
-    same distances as a fresh search at ``x``)."""
+    same distances as a fresh search at ``x``). A counting pass sizes the output
+    exactly: sized to the candidates it would hold about 1.7 times the pairs for the
+    whole step (a skin of half a spacing)."""
     n_query = cand_off.shape[0] - 1
     offsets = np.zeros(n_query + 1, dtype=np.int64)
-    indices = np.empty(cand_idx.shape[0], dtype=np.int64)
-    dist = np.empty(cand_idx.shape[0], dtype=np.float64)
+    for i in range(n_query):
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        count = 0
+        for k in range(cand_off[i], cand_off[i + 1]):
+            j = cand_idx[k]
+            d0 = xi0 - x[j, 0]
+            d1 = xi1 - x[j, 1]
+            d2 = xi2 - x[j, 2]
+            count += d0 * d0 + d1 * d1 + d2 * d2 < r2
+        offsets[i + 1] = offsets[i] + count
+    # branch-free, as the search: every candidate is written and the end moves past the
+    # ones that pass; a row's last write may fall on the next row's first slot (which
+    # that row writes again), or on the one slot past the end
+    total = offsets[n_query]
+    indices = np.empty(total + 1, dtype=np.int64)
+    dist = np.empty(total + 1, dtype=np.float64)
     pos = 0
     for i in range(n_query):
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
@@ -287,10 +303,9 @@ def _filter_kernel(cand_off, cand_idx, x, r2):
             indices[pos] = j
             dist[pos] = s
             pos += s < r2
-        offsets[i + 1] = pos
-    for k in range(pos):
+    for k in range(total):
         dist[k] = math.sqrt(dist[k])
-    return offsets, indices[:pos], dist[:pos]
+    return offsets, indices[:total], dist[:total]
 
 
 # ---------------------------------------------------------------------------
