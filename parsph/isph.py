@@ -51,7 +51,7 @@ from . import csr
 from . import operators as op
 from .fibres import hold_off_walls, keep_off_walls
 from .kinds import FIBRE_END, WALL
-from .neighbours import build_neighbours, filter_neighbours
+from .neighbours import GUESS_PER_QUERY, build_neighbours, filter_neighbours
 from .pockets import describe as describe_pockets, ungrounded
 from .preconditioner import preconditioner
 from .rheology import apparent_viscosity
@@ -258,6 +258,11 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     if ph.rheology_from_prediction and PREDICTED not in ps:
         # a fresh set, or a checkpoint written without the option: no prediction yet
         ps[PREDICTED] = ps["v"].copy()
+    if lists is not None and not (lists.ready or lists.worth(dt)):
+        # a fast flow: the lists would not last (parsph.verlet), so a plain step
+        ps, report = step(ps, dist, ph, dt, tm)
+        lists.last_speed = report.max_speed
+        return ps, report
     reuse = lists is not None and lists.ready
     if reuse:
         # the order the last step returned: the active particles first
@@ -275,6 +280,8 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     else:
         x_seen = ps["x"]
     ps, report = _step_active(ps, dist, ph, dt, tm, lists, x_seen)
+    if lists is not None:
+        lists.last_speed = report.max_speed
     if idle is not None:
         ps = ParticleSet.concatenate([ps, idle])
     tm.lap("corrector")
@@ -312,7 +319,9 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     else:
         if not reuse:
             # the search's own arrays (its int64 indices, its distances) end here
-            lists.keep(*build_neighbours(xa, support + lists.skin_m, n, skip=kind_a == WALL)[:2],
+            room = int(np.ceil(GUESS_PER_QUERY * (1.0 + lists.skin_m / support) ** 3))
+            lists.keep(*build_neighbours(xa, support + lists.skin_m, n, skip=kind_a == WALL,
+                                         room=room)[:2],
                        dist.halo, n, ps["x"] if x_seen is None else x_seen)
         off, idx, r_ij = filter_neighbours(lists.offsets, lists.indices, xa, support)
     tm.lap("neighbours")

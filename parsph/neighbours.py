@@ -228,7 +228,7 @@ def _gather_rows(x, order):
 
 @njit(cache=True, fastmath=False)
 def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
-                       span, skip):
+                       span, skip, room):
     """Cell-list neighbour search, returning CSR ``(offsets, indices, dist)``;
     no pair of two points with ``skip`` set."""
     n = x.shape[0]
@@ -246,7 +246,7 @@ def _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
     # neighbours, a wall about 35); if it falls short, a counting pass sizes the
     # output exactly and a second written pass fills it (growing by a copy would
     # raise the peak memory instead)
-    indices = np.empty(GUESS_PER_QUERY * n_query + 1024, dtype=np.int64)
+    indices = np.empty(room * n_query + 1024, dtype=np.int64)
     sq = np.empty(len(indices), dtype=np.float64)
     if _rows_pass(x, n_query, cc, ncx, ncy, ncz, span, r2, src_start, src_order, xsrc, skip,
                   offsets, indices, sq, True) < 0:
@@ -385,7 +385,7 @@ def _grid(x, radius, subdiv=_SUBDIV):
     return np.ascontiguousarray(xmin, dtype=np.float64), cell, nc, span
 
 
-def build_neighbours(x, radius, n_query, skip=None):
+def build_neighbours(x, radius, n_query, skip=None, room=GUESS_PER_QUERY):
     """Fixed-radius neighbour lists of the query points, in CSR form.
 
     Parameters
@@ -403,6 +403,10 @@ def build_neighbours(x, radius, n_query, skip=None):
         is listed unless both ``skip[i]`` and ``skip[j]`` are set (the
         solver's wall particles, which only need their fluid neighbours).
         The lists stay symmetric.
+    room : int, optional
+        Neighbours per query the one written pass makes room for (default
+        ``GUESS_PER_QUERY``, which suits the support 2h of the solver's lattice);
+        a search of a larger radius needs more to avoid the counting pass.
 
     Returns
     -------
@@ -447,8 +451,11 @@ def build_neighbours(x, radius, n_query, skip=None):
                 np.empty(0, dtype=np.int64),
                 np.empty(0, dtype=np.float64))
     xmin, cell, (ncx, ncy, ncz), span = _grid(x, radius)
+    room = int(room)
+    if room < 1:
+        raise ValueError(f"room must be a positive integer, got {room}")
     return _neighbours_kernel(x, n_query, radius, xmin, cell, ncx, ncy, ncz,
-                              span, skip)
+                              span, skip, room)
 
 
 def filter_neighbours(cand_offsets, cand_indices, x, radius):

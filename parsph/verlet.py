@@ -15,10 +15,22 @@ the migration wraps it back into the box), and whenever the run reorders its par
 
 Between renewals a particle may stand up to s/2 beyond its slab's face; its owner keeps
 it, and the halo of the search still brings it to the ranks that need it.
+
+The wider search costs more than the search of 2h, and the filter comes on top, so the
+lists pay only if they serve several steps. A step searches with the skin only when the
+last step's largest speed says that the lists would serve at least ``MIN_STEPS``
+steps, s/2 >= MIN_STEPS |u|max dt; otherwise it searches 2h as without the lists
+(and migrates). Measured on one core, a search of 2h + 0.5 dx costs 1.7 to 2 times
+one of 2h and the filter a third to a half of one, so the lists break even after
+about 3 to 5 steps: during the slump's lift, where a particle crosses a quarter of a
+spacing a step, they would cost a third more.
 """
 from __future__ import annotations
 
 import numpy as np
+
+#: fewest steps the lists must be expected to serve for a step to search with the skin
+MIN_STEPS = 4
 
 
 class VerletLists:
@@ -34,7 +46,14 @@ class VerletLists:
         self.skin_m = float(skin_m)
         self.searches = 0
         self.steps = 0
+        #: the largest speed of the last step, m/s (none yet: the first step searches 2h)
+        self.last_speed = np.inf
         self.clear()
+
+    def worth(self, dt: float) -> bool:
+        """Whether a search with the skin is expected to serve at least MIN_STEPS steps
+        of ``dt`` at the last step's largest speed (the same on every rank)."""
+        return 0.5 * self.skin_m >= MIN_STEPS * self.last_speed * dt
 
     def clear(self) -> None:
         """Forget the lists: the next step searches (after a reordering of the

@@ -291,7 +291,7 @@ def test_finer_cells_match_brute_force(subdiv):
     xmin, cell, (ncx, ncy, ncz), span = nb._grid(x, radius, subdiv)
     assert span == subdiv and span * cell >= radius
     got = _ascending(*nb._neighbours_kernel(x, 1500, radius, xmin, cell, ncx, ncy, ncz,
-                                            span, np.zeros(len(x), np.bool_)))
+                                            span, np.zeros(len(x), np.bool_), nb.GUESS_PER_QUERY))
     ref = pairs_brute_force(x, radius, 1500)
     np.testing.assert_array_equal(got[0], ref[0])
     np.testing.assert_array_equal(got[1], ref[1])
@@ -399,5 +399,12 @@ def test_kept_lists_expire_at_half_the_skin_and_at_a_periodic_face():
     assert not lists.expired(crossed, _OneRank((False,) * 3))
     assert lists.expired(crossed, _OneRank((True, False, False)))
     assert lists.searches == 1
+    # the skin's search only where the lists should serve MIN_STEPS = 4 steps: not before
+    # a speed is known; at 0.1 m/s half the skin (20 mm) lasts 20 steps of 10 ms, 4.1 of
+    # 49 ms, and 3.9 of 51 ms
+    fresh = VerletLists(0.04)
+    assert not fresh.worth(1e-3)
+    fresh.last_speed = 0.1
+    assert fresh.worth(0.01) and fresh.worth(0.049) and not fresh.worth(0.051)
     with pytest.raises(ValueError, match="positive"):
         VerletLists(0.0)
