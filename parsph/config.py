@@ -381,7 +381,8 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.neighbour_skin", float, 0.0, "",
           "skin of the neighbour lists, in particle spacings: the lists are searched at "
           "2h plus the skin and kept until a particle has moved by half of it (Verlet "
-          "lists; 0: a new search every step)", min=0.0, max=2.0),
+          "lists), where the flow is slow enough for them to serve 4 steps; 0: a new "
+          "search every step", min=0.0, max=2.0),
     Param("solver.free_surface_hysteresis", float, 0.15, "",
           "band of div r about the free-surface threshold within which a particle keeps its "
           "side (0: none)", min=0.0, max=0.5),
@@ -1354,9 +1355,9 @@ SLUMP_BODY_FORCE_DT_AFTER_LIFT = 0.35
 SLUMP_CG_RTOL = 1e-6
 #: the skin of the slump's and the J-ring's neighbour lists, in spacings (parsph.verlet):
 #: after the lift the mix moves by a few hundredths of a spacing a step, so a search
-#: serves about 5 steps (465 searches in Mix 1's 2,178 steps to 20 s); the lists hold the
-#: pairs of a search every step, so the run differs by rounding alone (t500 by 1e-11)
-#: (README, Performance, "Neighbour lists kept over steps")
+#: serves about 6 steps; the lists hold the pairs of a search every step, so the run
+#: differs by rounding alone (t500 by 1e-11) (README, Performance, "Neighbour lists
+#: kept over steps")
 SLUMP_NEIGHBOUR_SKIN = 0.5
 
 
