@@ -20,10 +20,12 @@ The wider search costs more than the search of 2h, and the filter comes on top, 
 lists pay only if they serve several steps. A step searches with the skin only when the
 last step's largest speed says that the lists would serve at least ``MIN_STEPS``
 steps, s/2 >= MIN_STEPS |u|max dt; otherwise it searches 2h as without the lists
-(and migrates). Measured on one core, a search of 2h + 0.5 dx costs 1.7 to 2 times
-one of 2h and the filter a third to a half of one, so the lists break even after
-about 3 to 5 steps: during the slump's lift, where a particle crosses a quarter of a
-spacing a step, they would cost a third more.
+(and migrates). Measured on one core on a jittered lattice (125,000 points, a dense
+block), a search of 2h + 0.5 dx took 1.6 times one of 2h and the filter 0.6 of one,
+so there the lists break even after about 3 steps; in the thin late spread of a slump
+the filter costs about a fifth of a plain step's search (README, Performance). During
+the slump's lift a particle crosses a quarter of a spacing a step, and the step is the
+plain one.
 """
 from __future__ import annotations
 
