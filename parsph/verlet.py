@@ -47,7 +47,6 @@ class VerletLists:
             raise ValueError(f"the skin must be positive, got {skin_m} m")
         self.skin_m = float(skin_m)
         self.searches = 0
-        self.steps = 0
         #: the largest speed of the last step, m/s (none yet: the first step searches 2h)
         self.last_speed = np.inf
         self.clear()
@@ -72,7 +71,7 @@ class VerletLists:
         ``halo``), and ``x_ref``, the positions of all owned particles it saw (the
         active ones first, in the order the step returns them)."""
         self.offsets = offsets
-        # int32 halves the lists' memory (a step's list is the larger one anyway)
+        # int32 halves the kept candidates' memory (the step's own lists are int64)
         self.indices = indices.astype(np.int32) if len(x_ref) + halo.n_ghosts < 2**31 else indices
         self.halo, self.n_active, self.x_ref = halo, int(n_active), x_ref.copy()
         self.ready = True
@@ -82,7 +81,6 @@ class VerletLists:
         """Whether the next step must search again (collective, one reduction): some
         particle has moved by more than half the skin since the search, or left the box
         across a periodic face."""
-        self.steps += 1
         if not self.ready:
             return True
         moved = float(np.sqrt(((x - self.x_ref) ** 2).sum(axis=1)).max()) if len(x) else 0.0
