@@ -258,45 +258,44 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     if ph.rheology_from_prediction and PREDICTED not in ps:
         # a fresh set, or a checkpoint written without the option: no prediction yet
         ps[PREDICTED] = ps["v"].copy()
-    if lists is not None and not (lists.ready or lists.worth(dt)):
-        # a fast flow: the lists would not last (parsph.verlet), so a plain step
-        ps, report = step(ps, dist, ph, dt, tm)
-        lists.last_speed = report.max_speed
-        return ps, report
-    reuse = lists is not None and lists.ready
+    # in a fast flow the lists would not last (parsph.verlet): a plain step
+    kept = lists if lists is not None and (lists.ready or lists.worth(dt)) else None
+    reuse = kept is not None and kept.ready
     if reuse:
         # the order the last step returned: the active particles first
-        n_active = lists.n_active
-        keep = np.zeros(len(ps), bool)
-        keep[:n_active] = True
+        keep = np.arange(len(ps)) < kept.n_active
+        split = kept.n_active < len(ps)
     else:
-        keep = active_particles(ps, dist, 2.0 * ph.h + (0.0 if lists is None else lists.skin_m))
+        keep = active_particles(ps, dist, 2.0 * ph.h + (0.0 if kept is None else kept.skin_m))
+        split = dist.count(int(keep.sum())) != dist.count(len(ps))
     idle = None
-    if (not keep.all()) if reuse else not dist.count(int(keep.sum())) == dist.count(len(ps)):
+    x_seen = ps["x"]
+    if split:
         idle = ps.take(np.flatnonzero(~keep))
         ps = ps.take(np.flatnonzero(keep))
         x_seen = np.concatenate([ps["x"], idle["x"]])
         idle["x"] = idle["x"] + dt * idle["v"]
-    else:
-        x_seen = ps["x"]
-    ps, report = _step_active(ps, dist, ph, dt, tm, lists, x_seen)
+    ps, report = _step_active(ps, dist, ph, dt, tm, kept, x_seen)
     if lists is not None:
         lists.last_speed = report.max_speed
     if idle is not None:
         ps = ParticleSet.concatenate([ps, idle])
     tm.lap("corrector")
     # 7. migration
-    if lists is None or lists.expired(ps["x"], dist):
+    if kept is None or kept.expired(ps["x"], dist):
         ps = dist.migrate(ps)
-        if lists is not None:
-            lists.clear()
+        if kept is not None:
+            kept.clear()
     tm.lap("migration")
     return ps, report
 
 
 def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
-                 tm: PhaseTimer, lists: VerletLists | None = None,
-                 x_seen: np.ndarray | None = None) -> tuple[ParticleSet, StepReport]:
+                 tm: PhaseTimer, lists: VerletLists | None, x_seen: np.ndarray
+                 ) -> tuple[ParticleSet, StepReport]:
+    """The step of the particles that take part (``ps``); ``lists`` kept over steps (or
+    None), ``x_seen`` the positions of all owned particles at the start of the step, the
+    active ones first (what kept lists measure the moves from)."""
     n = len(ps)
     h, support = ph.h, 2.0 * ph.h
     reuse = lists is not None and lists.ready
@@ -322,7 +321,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
             room = int(np.ceil(GUESS_PER_QUERY * (1.0 + lists.skin_m / support) ** 3))
             lists.keep(*build_neighbours(xa, support + lists.skin_m, n, skip=kind_a == WALL,
                                          room=room)[:2],
-                       dist.halo, n, ps["x"] if x_seen is None else x_seen)
+                       dist.halo, n, x_seen)
         off, idx, r_ij = filter_neighbours(lists.offsets, lists.indices, xa, support)
     tm.lap("neighbours")
     divr, gc, corr, vsum = op.support_sums(off, idx, r_ij, xa, vol_a, h, ph.dx)

@@ -471,15 +471,8 @@ def filter_neighbours(cand_offsets, cand_indices, x, radius):
     Verlet lists (Verlet 1967); the skin trades a longer list for searches made only
     every few steps. The candidates' ``skip`` rule carries over, as no pair is added.
     """
-    radius = float(radius)
-    if not (np.isfinite(radius) and radius > 0):
-        raise ValueError(f"radius must be finite and positive, got {radius}")
-    if not (isinstance(x, np.ndarray) and x.dtype == np.float64 and x.ndim == 2
-            and x.shape[1] == 3 and x.flags.c_contiguous):
-        raise ValueError("x must be a C-contiguous float64 array of shape (n, 3)")
     cand_offsets = np.ascontiguousarray(cand_offsets, dtype=np.int64)
-    if len(cand_offsets) - 1 > len(x):
-        raise ValueError(f"{len(cand_offsets) - 1} candidate rows for {len(x)} points")
+    radius, _ = _check_inputs(x, radius, len(cand_offsets) - 1)
     return _filter_kernel(cand_offsets, np.ascontiguousarray(cand_indices), x, radius * radius)
 
 

@@ -46,7 +46,6 @@ class VerletLists:
         if not skin_m > 0:
             raise ValueError(f"the skin must be positive, got {skin_m} m")
         self.skin_m = float(skin_m)
-        self.searches = 0
         #: the largest speed of the last step, m/s (none yet: the first step searches 2h)
         self.last_speed = np.inf
         self.clear()
@@ -75,7 +74,6 @@ class VerletLists:
         self.indices = indices.astype(np.int32) if len(x_ref) + halo.n_ghosts < 2**31 else indices
         self.halo, self.n_active, self.x_ref = halo, int(n_active), x_ref.copy()
         self.ready = True
-        self.searches += 1
 
     def expired(self, x: np.ndarray, dist) -> bool:
         """Whether the next step must search again (collective, one reduction): some

@@ -361,7 +361,7 @@ def test_filter_input_validation():
         filter_neighbours(off, idx, x, 0.0)
     with pytest.raises(ValueError, match="float64"):
         filter_neighbours(off, idx, x.astype(np.float32), 1.0)
-    with pytest.raises(ValueError, match="candidate rows"):
+    with pytest.raises(ValueError, match="n_query"):
         filter_neighbours(np.zeros(6, np.int64), idx, x, 1.0)
 
 
@@ -398,7 +398,8 @@ def test_kept_lists_expire_at_half_the_skin_and_at_a_periodic_face():
     crossed[1, 0] = 1.01
     assert not lists.expired(crossed, _OneRank((False,) * 3))
     assert lists.expired(crossed, _OneRank((True, False, False)))
-    assert lists.searches == 1
+    lists.clear()
+    assert not lists.ready and lists.indices is None
     # the skin's search only where the lists should serve MIN_STEPS = 4 steps: not before
     # a speed is known; at 0.1 m/s half the skin (20 mm) lasts 20 steps of 10 ms, 4.1 of
     # 49 ms, and 3.9 of 51 ms
