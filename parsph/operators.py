@@ -256,8 +256,10 @@ def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, nor
     particle j at depth d_j below the surface, the wall takes the velocity
     :math:`u_w - \beta (u_i - u_w)`, :math:`\beta = \min(d_j / d_i, \beta_{max})` with
     d_i the distance of i from the surface, so :math:`c_{ij}` becomes
-    :math:`(1 + \beta) c_{ij}`; and the pair's viscosity is the fluid's own,
-    :math:`2\eta_i` for :math:`\eta_i + \eta_j` (the wall has no rheology of its own).
+    :math:`(1 + \beta) c_{ij}`; and the pair's viscosity is the fluid's own: k_ij =
+    2 eta_i, the harmonic mean of eta_i with itself (the wall has no rheology of its own;
+    the wall particle's apparent viscosity, from the shear rate of its fluid
+    neighbours, differs from the fluid's by orders of magnitude in a resting plug).
     ``beta_max`` is per particle; a free-slip wall has -1, which takes it out of the
     fluid's viscous operator."""
     out = np.empty(len(indices))
@@ -266,10 +268,11 @@ def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, nor
         fluid = not is_wall[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            w = factor * _laplacian_pair(dist[k], vol[i], vol[j], eta[i], eta[j], h, True)
             if fluid and is_wall[j]:
                 beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
-                w = w * (1.0 + beta) * 2.0 * eta[i] / (eta[i] + eta[j])
+                w = factor * (1.0 + beta) * _laplacian_pair(dist[k], vol[i], vol[j], eta[i], eta[i], h, True)
+            else:
+                w = factor * _laplacian_pair(dist[k], vol[i], vol[j], eta[i], eta[j], h, True)
             out[k] = w
     return out
 

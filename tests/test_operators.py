@@ -59,7 +59,8 @@ def test_laplacian_of_a_quadratic_and_free_surface_marker(cube):
 def test_viscous_weights_are_the_harmonic_laplacian_with_the_no_slip_extrapolation(cube):
     """The fused pass against its definition written out: factor times the Laplacian
     weights with the harmonic mean of eta, and for a fluid row's wall neighbour the
-    factor (1 + beta) 2 eta_i / (eta_i + eta_j), beta = min(d_j / max(d_i, dx/2), cap)."""
+    fluid's own viscosity, k_ij = 2 eta_i, whatever the wall particle's eta, and the
+    factor (1 + beta), beta = min(d_j / max(d_i, dx/2), cap)."""
     x, off, idx, r, vol, centre = cube
     rng = np.random.default_rng(3)
     wall = x[:, 2] < 0.25  # the bottom layers: a plate, its surface at z = 0.25
@@ -76,9 +77,15 @@ def test_viscous_weights_are_the_harmonic_laplacian_with_the_no_slip_extrapolati
     pair = ~wall[i] & wall[j]
     di = (x[i] - x[j])[pair] @ np.array([0.0, 0.0, 1.0]) - depth[j][pair]
     beta = np.minimum(depth[j][pair] / np.maximum(di, 0.5 * DX), cap[j][pair])
-    want[pair] = want[pair] * (1.0 + beta) * 2.0 * eta[i][pair] / (eta[i][pair] + eta[j][pair])
+    # the weight with k_ij = 2 eta_i: the harmonic one over k_ij = 4 eta_i eta_j / (eta_i + eta_j)
+    ei, ej = eta[i][pair], eta[j][pair]
+    want[pair] = want[pair] * (1.0 + beta) * 2.0 * ei / (4.0 * ei * ej / (ei + ej))
     assert pair.sum() > 1000 and (beta < 0).any() and (beta > 0).any()
     assert np.allclose(got, want, rtol=1e-13, atol=0.0)
+    # a fluid row does not see the wall particles' own viscosity
+    other = np.where(wall, rng.uniform(40.0, 2e6, len(x)), eta)
+    again = op.viscous_weights(off, idx, r, x, vol, other, H, factor, wall, normal, depth, DX, cap)
+    assert np.array_equal(again[~wall[i]], got[~wall[i]])
 
 
 def test_apparent_bingham_viscosity():
