@@ -324,9 +324,11 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
                        dist.halo, n, x_seen)
         off, idx, r_ij = filter_neighbours(lists.offsets, lists.indices, xa, support)
     tm.lap("neighbours")
-    divr, gc, corr, vsum = op.support_sums(off, idx, r_ij, xa, vol_a, h, ph.dx)
-    gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
     wall = ps["kind"] == WALL
+    # a wall's row needs none of the sums, nor a velocity gradient, viscous weights or
+    # a pressure gradient below: about a fifth of a late slump's pairs
+    divr, gc, corr, vsum = op.support_sums(off, idx, r_ij, xa, vol_a, h, ph.dx, ~wall)
+    gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
     # div r alone misses surface particles beside a wall that rises above the fluid
     # (the wall fills their support); a lopsided support (|grad C| h large) finds them
     # (only where the support is short of neighbours: a particle pressed against a wall
@@ -362,8 +364,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     gp_old = None
     if ph.incremental_projection:
         p_old = np.concatenate([ps["p"], dist.refresh(ps["p"])])
-        gp_old = op.gradient(off, idx, r_ij, xa, p_old, vol_a, corr, h)
-        gp_old[wall] = 0.0
+        gp_old = op.gradient(off, idx, r_ij, xa, p_old, vol_a, corr, h, ~wall)
         accel -= gp_old / ps["rho"][:, None]
     # the strain rate of the last prediction, not of u^n: the projection's correction
     # dt grad(p^{n+1} - p^n)/rho carries a particle-scale noise that the viscous solve
@@ -380,9 +381,10 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     v_star, vis_iters = ps["v"], 0
     for sweep in range(ph.picard_iterations):
         grad = op.velocity_gradient(off, idx, r_ij, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
-                                    depth_a, ph.dx, beta_a)
+                                    depth_a, ph.dx, beta_a, ~wall)
         gdot = op.shear_rate(grad)
-        eta = apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap)
+        # a wall has no rheology: its viscosity enters no weight (op.viscous_weights)
+        eta = np.where(wall, 0.0, apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap))
         eta_a = np.concatenate([eta, dist.refresh(eta)])
         previous = v_star
         v_star, vis = _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a, eta_a,
@@ -423,8 +425,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
 
     # 5. corrector
     p_a = np.concatenate([p, dist.refresh(p)])
-    gp = op.gradient(off, idx, r_ij, xa, p_a, vol_a, corr, h)
     moving = ~wall
+    gp = op.gradient(off, idx, r_ij, xa, p_a, vol_a, corr, h, moving)
     v_new = ps["v"].copy()
     v_new[moving] = v_star[moving] - dt * gp[moving] / ps["rho"][moving, None]
 
@@ -479,7 +481,7 @@ def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h,
         return s
     gc_a = np.concatenate([gc, dist.refresh(gc)])
     # the fluid's surface: a wall's grad C, from its fluid neighbours alone, is not it
-    normal = op.kernel_average(off, idx, r_ij, vol_a, gc_a, h, fluid_a)
+    normal = op.kernel_average(off, idx, r_ij, vol_a, gc_a, h, fluid_a, near)
     length = np.sqrt((normal ** 2).sum(axis=1))
     # a particle with no clear surface direction (a droplet) is left where it is
     near &= length * h > 0.1 * FREE_SURFACE_GRADIENT
@@ -495,10 +497,10 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
     ``accel`` (n x 3, m/s^2) of the unknown rows."""
     n = len(ps)
     unknown_a = kind_a != WALL
+    unknown = unknown_a[:n]
     # no-slip walls by Morris's extrapolation; a slip wall (beta = -1) drops out
     c = op.viscous_weights(off, idx, r_ij, xa, vol_a, eta_a, ph.h, ph.laplacian_factor, ~unknown_a, normal_a,
-                           depth_a, ph.dx, beta_a)
-    unknown = unknown_a[:n]
+                           depth_a, ph.dx, beta_a, unknown)
     mass = ps["m"]
     diag = op.assemble_diagonal(off, c, dt, mass, unknown)
     rhs = mass[:, None] * ps["v"]

@@ -36,7 +36,7 @@ def difference(x, i, j):
 
 
 @njit(cache=True)
-def support_sums(offsets, indices, dist, x, vol, h, dx):
+def support_sums(offsets, indices, dist, x, vol, h, dx, rows):
     r"""The sums over each support that the step needs of the geometry alone, in one pass
     over the pairs (they share |r_ij| and F_ij):
 
@@ -50,6 +50,9 @@ def support_sums(offsets, indices, dist, x, vol, h, dx):
     - the kernel sum of the volumes, \sum_j V_j W_ij with the particle itself
       (:func:`kernel_density` with the volumes for masses).
 
+    Only the rows with ``rows[i]`` are summed; the others get div r = 0, grad C = 0,
+    L = I and the particle's own kernel sum (a step needs none of them for a wall).
+
     Returns ``(divr, gradc, corr, vsum)``, shapes (n,), (n, 3), (n, 3, 3), (n,)."""
     n = len(offsets) - 1
     divr = np.zeros(n)
@@ -60,6 +63,12 @@ def support_sums(offsets, indices, dist, x, vol, h, dx):
     w0 = w_wendland(0.0, h)
     wdx = w_wendland(dx, h)
     for i in range(n):
+        if not rows[i]:
+            divr[i] = 0.0
+            vsum[i] = vol[i] * w0
+            for a in range(3):
+                corr[i, a, a] = 1.0
+            continue
         acc = 0.0
         g0 = 0.0
         g1 = 0.0
@@ -151,18 +160,21 @@ def no_slip_beta(x, i, j, normal, depth, dx, beta_max):
 
 
 @njit(cache=True)
-def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, normal, depth, dx, beta_max):
+def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, normal, depth, dx, beta_max, rows):
     r"""G_i[a, b] = dv_a/dx_b = \sum_j V_j (v_j - v_i)_a (L_i grad W_ij)_b.
 
     For a fluid particle, a wall neighbour counts with the no-slip velocity it takes in
     the viscous operator, :math:`u_w - \beta (u_i - u_w)` (:func:`viscous_weights`), so
     the shear rate at a no-slip wall is that of the flow, not of the wall particles.
     ``beta_max`` holds the cap of each wall particle; -1 makes a wall free-slip (it
-    moves with the fluid, so it neither shears it nor enters its gradient)."""
+    moves with the fluid, so it neither shears it nor enters its gradient). Only the
+    rows with ``rows[i]`` are summed; the others are zero."""
     n = len(offsets) - 1
     out = np.zeros((n, 3, 3))
     t = np.empty((3, 3))
     for i in range(n):
+        if not rows[i]:
+            continue
         # T = sum_j V_j F_ij (v_j - v_i) (x) r_ij, then G = T L^T: L_i is the same for
         # every j of i
         t00 = t01 = t02 = t10 = t11 = t12 = t20 = t21 = t22 = 0.0
@@ -248,7 +260,7 @@ def _laplacian_pair(r, vi, vj, ci, cj, h, harmonic):
 
 
 @njit(cache=True)
-def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal, depth, dx, beta_max):
+def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal, depth, dx, beta_max, rows):
     r"""The pair weights of the viscous operator, in one pass: ``factor`` (the lattice
     normalisation) times the weights of :func:`laplacian_weights` with k_ij the harmonic
     mean of the viscosities ``eta``, and with the wall velocity extrapolated for no-slip
@@ -261,10 +273,14 @@ def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, nor
     the wall particle's apparent viscosity, from the shear rate of its fluid
     neighbours, differs from the fluid's by orders of magnitude in a resting plug).
     ``beta_max`` is per particle; a free-slip wall has -1, which takes it out of the
-    fluid's viscous operator."""
+    fluid's viscous operator. Only the rows with ``rows[i]`` are weighed (a wall's row
+    is known in the viscous solve); the others' weights are zero."""
     out = np.empty(len(indices))
     n = len(offsets) - 1
     for i in range(n):
+        if not rows[i]:
+            out[offsets[i]:offsets[i + 1]] = 0.0
+            continue
         fluid = not is_wall[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
@@ -398,12 +414,15 @@ def surface_weights(offsets, indices, x, weights, free, normal, delta):
 
 
 @njit(cache=True)
-def gradient(offsets, indices, dist, x, p, vol, corr, h):
+def gradient(offsets, indices, dist, x, p, vol, corr, h, rows):
     r"""(grad p)_i = L_i \sum_j V_j (p_j - p_i) grad W_ij: exact for linear p where
-    the correction L_i is available."""
+    the correction L_i is available. Only the rows with ``rows[i]`` are summed; the
+    others are zero."""
     n = len(offsets) - 1
     out = np.zeros((n, 3))
     for i in range(n):
+        if not rows[i]:
+            continue
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
@@ -421,14 +440,17 @@ def gradient(offsets, indices, dist, x, p, vol, corr, h):
 
 
 @njit(cache=True)
-def kernel_average(offsets, indices, dist, vol, f, h, use):
+def kernel_average(offsets, indices, dist, vol, f, h, use, rows):
     r"""<f>_i = (\sum_j V_j f_j W_ij) / (\sum_j V_j W_ij), the particle itself included:
     the Shepard-normalised kernel average of a vector field ``f`` over owned + ghost
-    rows, for the owned particles, over the neighbours j with ``use[j]``."""
+    rows, for the owned particles with ``rows[i]`` (the others are zero), over the
+    neighbours j with ``use[j]``."""
     n = len(offsets) - 1
     out = np.zeros((n, 3))
     w0 = w_wendland(0.0, h)
     for i in range(n):
+        if not rows[i]:
+            continue
         s = vol[i] * w0
         a0 = s * f[i, 0]
         a1 = s * f[i, 1]

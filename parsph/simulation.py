@@ -144,7 +144,7 @@ def mean_interior_density(ps: ParticleSet, dist: Distributor, ph: Physics) -> fl
     xa = np.concatenate([ps["x"][order], gh["x"]])
     off, idx, r = build_neighbours(xa, 2 * ph.h, int(mix.sum()))
     vol_a = np.concatenate([ps["vol"][order], gh["vol"]])
-    divr = op.support_sums(off, idx, r, xa, vol_a, ph.h, ph.dx)[0]
+    divr = op.support_sums(off, idx, r, xa, vol_a, ph.h, ph.dx, np.ones(len(off) - 1, np.bool_))[0]
     rho = op.kernel_density(off, idx, r, np.concatenate([ps["m"][order], gh["m"]]), ph.h)
     sel = divr > 2.9
     return dist.sum((rho[sel] / ps["rho"][mix][sel]).sum()) / max(dist.count(int(sel.sum())), 1)

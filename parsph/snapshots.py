@@ -55,8 +55,8 @@ SNAPSHOT_FIELDS = {"x": "m", "v": "m/s", "p": "Pa", "eta": "Pa s", "gdot": "1/s"
 MEANINGS = {"kind": ", ".join(f"{k} {v}" for k, v in sorted(KIND_NAMES.items())),
             "free_surface": "1 on the free surface, 0 inside",
             "group": "the fibre (group) id, -1 for a particle in no group",
-            "eta": "apparent (regularised Bingham) viscosity",
-            "gdot": "shear rate"}
+            "eta": "apparent (regularised Bingham) viscosity, 0 on walls (no rheology of their own)",
+            "gdot": "shear rate, 0 on walls"}
 
 SNAPSHOT_DIR = "snapshots"
 XDMF_NAME = "snapshots.xdmf"

@@ -22,23 +22,25 @@ def cube():
 
 def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
     x, off, idx, r, vol, centre = cube
-    corr = op.support_sums(off, idx, r, x, vol, H, DX)[2]
+    every = np.ones(len(x), np.bool_)
+    corr = op.support_sums(off, idx, r, x, vol, H, DX, every)[2]
     NO_WALLS = (np.zeros(len(x), np.bool_), np.zeros((len(x), 3)), np.zeros(len(x)), DX, np.full(len(x), 1.5))
     p = 3.0 * x[:, 0] - 2.0 * x[:, 1] + 0.5 * x[:, 2]
-    g = op.gradient(off, idx, r, x, p, vol, corr, H)
+    g = op.gradient(off, idx, r, x, p, vol, corr, H, every)
     # exact wherever the correction is on: inside, on faces and edges; corners (an
     # eighth of a support) fall back to the plain gradient
     on = ~np.all(np.isclose(corr, np.eye(3)), axis=(1, 2)) | centre
     assert on.sum() > 0.95 * len(x)
     assert np.allclose(g[on], [3.0, -2.0, 0.5], atol=1e-10)
     v = np.stack([2 * x[:, 0], -x[:, 1], 4 * x[:, 2] + x[:, 0]], axis=1)
-    grad = op.velocity_gradient(off, idx, r, x, v, vol, corr, H, *NO_WALLS)
+    grad = op.velocity_gradient(off, idx, r, x, v, vol, corr, H, *NO_WALLS, every)
     assert np.allclose(grad[on], [[2, 0, 0], [0, -1, 0], [1, 0, 4]], atol=1e-10)
     # uncorrected divergence: exact for linear v up to the lattice kernel-sum error
     d = op.divergence(off, idx, r, x, v, vol, H, np.ones(len(x), dtype=np.bool_))
     assert np.allclose(d[centre], 5.0, rtol=0.03)
     # simple shear u = (gdot y, 0, 0): gdot = |gdot|
-    s = op.shear_rate(op.velocity_gradient(off, idx, r, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H, *NO_WALLS))
+    s = op.shear_rate(op.velocity_gradient(off, idx, r, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H, *NO_WALLS,
+                                          every))
     assert np.allclose(s[on], 7.0, atol=1e-9)
 
 
@@ -50,7 +52,7 @@ def test_laplacian_of_a_quadratic_and_free_surface_marker(cube):
     row = np.repeat(np.arange(len(x)), np.diff(off))
     lap = -np.bincount(row, weights=c * (u[row] - u[idx]), minlength=len(x)) / vol
     assert np.allclose(lap[centre], 3.0, rtol=0.05)
-    divr = op.support_sums(off, idx, r, x, vol, H, DX)[0]
+    divr = op.support_sums(off, idx, r, x, vol, H, DX, np.ones(len(x), np.bool_))[0]
     assert np.all(divr[centre] > 2.9)
     top_face = (x[:, 2] > 1.15) & (np.abs(x[:, 0] - 0.6) < 0.2) & (np.abs(x[:, 1] - 0.6) < 0.2)
     assert np.all(divr[top_face] < 2.2)
@@ -70,7 +72,8 @@ def test_viscous_weights_are_the_harmonic_laplacian_with_the_no_slip_extrapolati
     cap = np.where(rng.random(len(x)) < 0.2, -1.0, 1.5)  # some walls free-slip
     eta = rng.uniform(40.0, 2e6, len(x))
     factor = 1.07
-    got = op.viscous_weights(off, idx, r, x, vol, eta, H, factor, wall, normal, depth, DX, cap)
+    every = np.ones(len(x), np.bool_)
+    got = op.viscous_weights(off, idx, r, x, vol, eta, H, factor, wall, normal, depth, DX, cap, every)
     want = factor * op.laplacian_weights(off, idx, r, vol, eta, H, True)
     i = np.repeat(np.arange(len(x)), np.diff(off))
     j = idx
@@ -84,8 +87,39 @@ def test_viscous_weights_are_the_harmonic_laplacian_with_the_no_slip_extrapolati
     assert np.allclose(got, want, rtol=1e-13, atol=0.0)
     # a fluid row does not see the wall particles' own viscosity
     other = np.where(wall, rng.uniform(40.0, 2e6, len(x)), eta)
-    again = op.viscous_weights(off, idx, r, x, vol, other, H, factor, wall, normal, depth, DX, cap)
+    again = op.viscous_weights(off, idx, r, x, vol, other, H, factor, wall, normal, depth, DX, cap, every)
     assert np.array_equal(again[~wall[i]], got[~wall[i]])
+
+
+def test_passes_over_some_rows_leave_the_others_at_their_stated_values(cube):
+    """With a row mask, the summed rows equal the full pass bit for bit and the others
+    hold zero (the support sums: div r = 0, grad C = 0, L = I and the own kernel sum)."""
+    x, off, idx, r, vol, centre = cube
+    rng = np.random.default_rng(5)
+    n = len(x)
+    rows = rng.random(n) < 0.6
+    every = np.ones(n, np.bool_)
+    full = op.support_sums(off, idx, r, x, vol, H, DX, every)
+    part = op.support_sums(off, idx, r, x, vol, H, DX, rows)
+    for a, b in zip(full, part):
+        assert np.array_equal(a[rows], b[rows])
+    assert np.all(part[0][~rows] == 0.0) and np.all(part[1][~rows] == 0.0)
+    assert np.all(part[2][~rows] == np.eye(3)) and np.allclose(part[3][~rows], vol[~rows] * op.w_wendland(0.0, H))
+    corr = full[2]
+    p = rng.random(n)
+    v = rng.random((n, 3))
+    walls = (np.zeros(n, np.bool_), np.zeros((n, 3)), np.zeros(n), DX, np.full(n, 1.5))
+    for f, args in ((op.gradient, (off, idx, r, x, p, vol, corr, H)),
+                    (op.velocity_gradient, (off, idx, r, x, v, vol, corr, H, *walls)),
+                    (op.kernel_average, (off, idx, r, vol, v, H, every)),
+                    (op.viscous_weights, (off, idx, r, x, vol, 1.0 + p, H, 1.0, *walls))):
+        a, b = f(*args, every), f(*args, rows)
+        if f is op.viscous_weights:
+            rows_k = np.repeat(rows, np.diff(off))
+            assert np.array_equal(a[rows_k], b[rows_k]) and np.all(b[~rows_k] == 0.0)
+        else:
+            assert np.array_equal(a[rows], b[rows]) and np.all(b[~rows] == 0.0)
+            assert np.any(a[~rows] != 0.0)
 
 
 def test_apparent_bingham_viscosity():
