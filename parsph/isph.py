@@ -381,7 +381,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     v_star, vis_iters = ps["v"], 0
     for sweep in range(ph.picard_iterations):
         grad = op.velocity_gradient(off, idx, r_ij, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
-                                    depth_a, ph.dx, beta_a, ~wall)
+                                    depth_a, ph.dx, beta_a)
         gdot = op.shear_rate(grad)
         # a wall has no rheology: its viscosity enters no weight (op.viscous_weights)
         eta = np.where(wall, 0.0, apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap))
@@ -497,10 +497,10 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
     ``accel`` (n x 3, m/s^2) of the unknown rows."""
     n = len(ps)
     unknown_a = kind_a != WALL
-    unknown = unknown_a[:n]
     # no-slip walls by Morris's extrapolation; a slip wall (beta = -1) drops out
     c = op.viscous_weights(off, idx, r_ij, xa, vol_a, eta_a, ph.h, ph.laplacian_factor, ~unknown_a, normal_a,
-                           depth_a, ph.dx, beta_a, unknown)
+                           depth_a, ph.dx, beta_a)
+    unknown = unknown_a[:n]
     mass = ps["m"]
     diag = op.assemble_diagonal(off, c, dt, mass, unknown)
     rhs = mass[:, None] * ps["v"]

@@ -160,20 +160,20 @@ def no_slip_beta(x, i, j, normal, depth, dx, beta_max):
 
 
 @njit(cache=True)
-def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, normal, depth, dx, beta_max, rows):
+def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, normal, depth, dx, beta_max):
     r"""G_i[a, b] = dv_a/dx_b = \sum_j V_j (v_j - v_i)_a (L_i grad W_ij)_b.
 
     For a fluid particle, a wall neighbour counts with the no-slip velocity it takes in
     the viscous operator, :math:`u_w - \beta (u_i - u_w)` (:func:`viscous_weights`), so
     the shear rate at a no-slip wall is that of the flow, not of the wall particles.
     ``beta_max`` holds the cap of each wall particle; -1 makes a wall free-slip (it
-    moves with the fluid, so it neither shears it nor enters its gradient). Only the
-    rows with ``rows[i]`` are summed; the others are zero."""
+    moves with the fluid, so it neither shears it nor enters its gradient). A wall's row
+    is zero: a wall has no rheology, so nothing reads its gradient."""
     n = len(offsets) - 1
     out = np.zeros((n, 3, 3))
     t = np.empty((3, 3))
     for i in range(n):
-        if not rows[i]:
+        if is_wall[i]:
             continue
         # T = sum_j V_j F_ij (v_j - v_i) (x) r_ij, then G = T L^T: L_i is the same for
         # every j of i
@@ -183,7 +183,7 @@ def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, norma
             d0, d1, d2 = difference(x, i, j)
             r = dist[k]
             f = vol[j] * f_wendland(r, h)
-            if is_wall[j] and not is_wall[i]:
+            if is_wall[j]:
                 f *= 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
             dv0 = (v[j, 0] - v[i, 0]) * f
             dv1 = (v[j, 1] - v[i, 1]) * f
@@ -260,7 +260,7 @@ def _laplacian_pair(r, vi, vj, ci, cj, h, harmonic):
 
 
 @njit(cache=True)
-def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal, depth, dx, beta_max, rows):
+def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal, depth, dx, beta_max):
     r"""The pair weights of the viscous operator, in one pass: ``factor`` (the lattice
     normalisation) times the weights of :func:`laplacian_weights` with k_ij the harmonic
     mean of the viscosities ``eta``, and with the wall velocity extrapolated for no-slip
@@ -273,18 +273,17 @@ def viscous_weights(offsets, indices, dist, x, vol, eta, h, factor, is_wall, nor
     the wall particle's apparent viscosity, from the shear rate of its fluid
     neighbours, differs from the fluid's by orders of magnitude in a resting plug).
     ``beta_max`` is per particle; a free-slip wall has -1, which takes it out of the
-    fluid's viscous operator. Only the rows with ``rows[i]`` are weighed (a wall's row
-    is known in the viscous solve); the others' weights are zero."""
+    fluid's viscous operator. A wall's row is zero: its velocity is known in the viscous
+    solve."""
     out = np.empty(len(indices))
     n = len(offsets) - 1
     for i in range(n):
-        if not rows[i]:
+        if is_wall[i]:
             out[offsets[i]:offsets[i + 1]] = 0.0
             continue
-        fluid = not is_wall[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            if fluid and is_wall[j]:
+            if is_wall[j]:
                 beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
                 w = factor * (1.0 + beta) * _laplacian_pair(dist[k], vol[i], vol[j], eta[i], eta[i], h, True)
             else:

@@ -126,9 +126,8 @@ def test_dam_break_front_against_martin_moyce(tmp_path):
 #: at 2 mm, where the plug is 4 mm narrow, 0.96% at 1.25 mm, 0.72% at 1 mm, 0.57% at
 #: 0.8 mm since the walls' friction was mended; 6.7%, 4.0%, 3.07%, 2.31% before), from
 #: the kink of the profile at the yield surface, which the kernel smooths over its
-#: support. The
-#: flow is one-dimensional, so the periodic extents only need to exceed the kernel
-#: support: six spacings along x and z keep it at 4,716 particles
+#: support. The flow is one-dimensional, so the periodic extents only need to exceed
+#: the kernel support: six spacings along x and z keep it at 4,716 particles
 BINGHAM_FINE = ["spacing_m=0.0008", "geometry.length_m=0.0048", "geometry.depth_m=0.0048"]
 
 

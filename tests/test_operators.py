@@ -33,14 +33,13 @@ def test_corrected_gradient_and_divergence_of_linear_fields_are_exact(cube):
     assert on.sum() > 0.95 * len(x)
     assert np.allclose(g[on], [3.0, -2.0, 0.5], atol=1e-10)
     v = np.stack([2 * x[:, 0], -x[:, 1], 4 * x[:, 2] + x[:, 0]], axis=1)
-    grad = op.velocity_gradient(off, idx, r, x, v, vol, corr, H, *NO_WALLS, every)
+    grad = op.velocity_gradient(off, idx, r, x, v, vol, corr, H, *NO_WALLS)
     assert np.allclose(grad[on], [[2, 0, 0], [0, -1, 0], [1, 0, 4]], atol=1e-10)
     # uncorrected divergence: exact for linear v up to the lattice kernel-sum error
     d = op.divergence(off, idx, r, x, v, vol, H, np.ones(len(x), dtype=np.bool_))
     assert np.allclose(d[centre], 5.0, rtol=0.03)
     # simple shear u = (gdot y, 0, 0): gdot = |gdot|
-    s = op.shear_rate(op.velocity_gradient(off, idx, r, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H, *NO_WALLS,
-                                          every))
+    s = op.shear_rate(op.velocity_gradient(off, idx, r, x, np.stack([7 * x[:, 1], 0 * x[:, 1], 0 * x[:, 1]], 1), vol, corr, H, *NO_WALLS))
     assert np.allclose(s[on], 7.0, atol=1e-9)
 
 
@@ -62,7 +61,7 @@ def test_viscous_weights_are_the_harmonic_laplacian_with_the_no_slip_extrapolati
     """The fused pass against its definition written out: factor times the Laplacian
     weights with the harmonic mean of eta, and for a fluid row's wall neighbour the
     fluid's own viscosity, k_ij = 2 eta_i, whatever the wall particle's eta, and the
-    factor (1 + beta), beta = min(d_j / max(d_i, dx/2), cap)."""
+    factor (1 + beta), beta = min(d_j / max(d_i, dx/2), cap); a wall's row is zero."""
     x, off, idx, r, vol, centre = cube
     rng = np.random.default_rng(3)
     wall = x[:, 2] < 0.25  # the bottom layers: a plate, its surface at z = 0.25
@@ -72,8 +71,7 @@ def test_viscous_weights_are_the_harmonic_laplacian_with_the_no_slip_extrapolati
     cap = np.where(rng.random(len(x)) < 0.2, -1.0, 1.5)  # some walls free-slip
     eta = rng.uniform(40.0, 2e6, len(x))
     factor = 1.07
-    every = np.ones(len(x), np.bool_)
-    got = op.viscous_weights(off, idx, r, x, vol, eta, H, factor, wall, normal, depth, DX, cap, every)
+    got = op.viscous_weights(off, idx, r, x, vol, eta, H, factor, wall, normal, depth, DX, cap)
     want = factor * op.laplacian_weights(off, idx, r, vol, eta, H, True)
     i = np.repeat(np.arange(len(x)), np.diff(off))
     j = idx
@@ -83,12 +81,23 @@ def test_viscous_weights_are_the_harmonic_laplacian_with_the_no_slip_extrapolati
     # the weight with k_ij = 2 eta_i: the harmonic one over k_ij = 4 eta_i eta_j / (eta_i + eta_j)
     ei, ej = eta[i][pair], eta[j][pair]
     want[pair] = want[pair] * (1.0 + beta) * 2.0 * ei / (4.0 * ei * ej / (ei + ej))
+    want[wall[i]] = 0.0
     assert pair.sum() > 1000 and (beta < 0).any() and (beta > 0).any()
     assert np.allclose(got, want, rtol=1e-13, atol=0.0)
     # a fluid row does not see the wall particles' own viscosity
     other = np.where(wall, rng.uniform(40.0, 2e6, len(x)), eta)
-    again = op.viscous_weights(off, idx, r, x, vol, other, H, factor, wall, normal, depth, DX, cap, every)
-    assert np.array_equal(again[~wall[i]], got[~wall[i]])
+    again = op.viscous_weights(off, idx, r, x, vol, other, H, factor, wall, normal, depth, DX, cap)
+    assert np.array_equal(again, got)
+    # nor does its velocity gradient; a wall's row is zero
+    corr = op.support_sums(off, idx, r, x, vol, H, DX, np.ones(len(x), np.bool_))[2]
+    v = rng.random((len(x), 3))
+    grad = op.velocity_gradient(off, idx, r, x, v, vol, corr, H, wall, normal, depth, DX, cap)
+    none = op.velocity_gradient(off, idx, r, x, v, vol, corr, H, np.zeros(len(x), np.bool_), normal, depth,
+                                DX, cap)
+    touching = np.bincount(i[pair], minlength=len(x)) > 0
+    assert np.all(grad[wall] == 0.0) and np.any(none[wall] != 0.0)
+    assert np.array_equal(grad[~wall & ~touching], none[~wall & ~touching])
+    assert not np.array_equal(grad[touching], none[touching])
 
 
 def test_passes_over_some_rows_leave_the_others_at_their_stated_values(cube):
@@ -108,18 +117,11 @@ def test_passes_over_some_rows_leave_the_others_at_their_stated_values(cube):
     corr = full[2]
     p = rng.random(n)
     v = rng.random((n, 3))
-    walls = (np.zeros(n, np.bool_), np.zeros((n, 3)), np.zeros(n), DX, np.full(n, 1.5))
     for f, args in ((op.gradient, (off, idx, r, x, p, vol, corr, H)),
-                    (op.velocity_gradient, (off, idx, r, x, v, vol, corr, H, *walls)),
-                    (op.kernel_average, (off, idx, r, vol, v, H, every)),
-                    (op.viscous_weights, (off, idx, r, x, vol, 1.0 + p, H, 1.0, *walls))):
+                    (op.kernel_average, (off, idx, r, vol, v, H, every))):
         a, b = f(*args, every), f(*args, rows)
-        if f is op.viscous_weights:
-            rows_k = np.repeat(rows, np.diff(off))
-            assert np.array_equal(a[rows_k], b[rows_k]) and np.all(b[~rows_k] == 0.0)
-        else:
-            assert np.array_equal(a[rows], b[rows]) and np.all(b[~rows] == 0.0)
-            assert np.any(a[~rows] != 0.0)
+        assert np.array_equal(a[rows], b[rows]) and np.all(b[~rows] == 0.0)
+        assert np.any(a[~rows] != 0.0)
 
 
 def test_apparent_bingham_viscosity():
