@@ -374,6 +374,11 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.incremental_projection", bool, True, "",
           "the viscous predictor carries the last step's pressure gradient and the projection "
           "adds the change of the pressure (false: the predictor sees the body force alone)"),
+    Param("solver.surface_offset", str, "kernel-sum", "",
+          "where the pressure's p = 0 lies beyond a free-surface particle: half a spacing "
+          "(half-spacing), or as deep as the particle's kernel sum puts it below a flat "
+          "surface, from half a spacing on the top layer to 1.5 below it (kernel-sum)",
+          choices=("half-spacing", "kernel-sum")),
     Param("solver.rheology_from_prediction", bool, False, "",
           "the apparent viscosity from the strain rate of the last step's viscous prediction "
           "instead of its projected velocity, whose particle-scale noise yields a resting plug "

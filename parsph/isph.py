@@ -19,9 +19,11 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
 4. pressure Poisson equation :math:`\nabla\cdot(\nabla p/\rho) = \nabla\cdot \tilde u/\Delta t`
    for the whole new pressure, :math:`\tilde u = u^* + \Delta t \nabla p^n/\rho` (the
    corrector then adds only the change of the pressure), SPD with p = 0 at the free
-   surface, half a spacing beyond the free-surface particles
-   (:func:`parsph.operators.surface_weights`; a particle's free-surface flag has a
-   hysteresis, ``solver.free_surface_hysteresis``); wall particles carry unknown
+   surface, beyond each free-surface particle along its outward normal
+   (:func:`parsph.operators.surface_weights`) as far as its kernel sum puts it below a
+   flat surface, from half a spacing on the top layer to 1.5 a layer down
+   (:func:`surface_depth`; ``solver.surface_offset``; a particle's free-surface flag has
+   a hysteresis, ``solver.free_surface_hysteresis``); wall particles carry unknown
    pressures, which gives the wall its pressure. A density-invariant term
    :math:`\alpha (1 - \rho_i/\rho_0)/\Delta t^2` on the right (Asai et al. 2012) removes
    the compression that the approximate projection leaves. Distributed CG, warm-started;
@@ -65,8 +67,9 @@ FREE_SURFACE_GRADIENT = 0.2
 #: with h = 1.3 dx; 2.3 to 2.5 at a surface edge beside a wall)
 FULL_SUPPORT = 2.8
 
-#: the free surface lies this many spacings beyond the centres of free-surface
-#: particles; p = 0 is imposed there (0: on the particles themselves)
+#: the free surface lies this many spacings beyond the centres of the top layer's
+#: particles (every free-surface particle's with solver.surface_offset = half-spacing);
+#: p = 0 is imposed there (0: on the particles themselves)
 SURFACE_OFFSET = 0.5
 
 #: the field that holds each particle's velocity from the last step's viscous prediction
@@ -114,6 +117,7 @@ class Physics:
     rheology_from_prediction: bool = False  # gdot from the last viscous prediction, not u^n
     keep_mix_out: bool = False  # matrix particles a step takes into a wall are put back on it
     free_surface_hysteresis: float = 0.15  # band of div r within which a particle keeps its side
+    surface_table: tuple = ()  # (C, d) of surface_depth_table: p = 0 that deep; (): SURFACE_OFFSET
 
 
 @dataclass
@@ -171,6 +175,41 @@ def lattice_kernel_sum(h_over_dx: float) -> float:
     from .kernels import w_wendland
 
     return float(sum(w_wendland(ri, h_over_dx) for ri in _lattice(h_over_dx)))
+
+
+#: the deepest a free-surface particle's surface is put by its kernel sum, in spacings:
+#: beyond, a flat surface no longer shows in the sum (0.9965 of a full one at 1.5
+#: spacings at h = 1.3 dx, 0.9974 at 1.75), and the particles' disorder would decide
+SURFACE_DEPTH_MAX = 1.5
+
+
+def surface_depth_table(h_over_dx: float) -> tuple[tuple, tuple]:
+    r"""(C, d): the kernel sum of a resting cubic lattice filled up to a flat free
+    surface d spacings above a particle, over that of the full lattice,
+    :math:`C(d) = \sum_k f_k W(|k| dx) / \sum_k W(|k| dx)` with the layer of
+    :math:`k_z` filled by :math:`f_k = \min(\max(d - k_z + 1/2, 0), 1)` (a layer of
+    particles fills a spacing), for d from SURFACE_OFFSET (the top layer: 0.79 at
+    h = 1.3 dx) to SURFACE_DEPTH_MAX (1.00). Increasing, so that a free-surface
+    particle's depth below its surface reads off its kernel sum
+    (:func:`surface_depth`)."""
+    from .kernels import w_wendland
+
+    reach = int(np.ceil(2 * h_over_dx))
+    k = np.arange(-reach, reach + 1)
+    g = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    w = np.array([w_wendland(r, h_over_dx) for r in np.sqrt((g ** 2).sum(axis=1))])
+    d = np.linspace(SURFACE_OFFSET, SURFACE_DEPTH_MAX, 21)
+    c = [float((w * np.clip(di - g[:, 2] + 0.5, 0.0, 1.0)).sum() / w.sum()) for di in d]
+    return tuple(c), tuple(float(di) for di in d)
+
+
+def surface_depth(rho_k: np.ndarray, table: tuple[tuple, tuple]) -> np.ndarray:
+    """Each particle's depth below a flat free surface, in spacings, from its kernel sum
+    over the resting lattice's ``rho_k`` through :func:`surface_depth_table`: the table's
+    depth where the sum falls between its entries, SURFACE_OFFSET below them (an edge or
+    corner of the mix, whose sum is short on two sides) and SURFACE_DEPTH_MAX above."""
+    c, d = table
+    return np.interp(rho_k, c, d)
 
 
 def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float) -> float:
@@ -548,7 +587,15 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
     outward = -gc / np.where(gc_norm > 0, gc_norm, 1.0)[:, None]
     w_surf = np.zeros(n)
     if SURFACE_OFFSET > 0:
-        w_surf = op.surface_weights(off, idx, xa, c, free, outward, SURFACE_OFFSET * ph.dx)
+        # a free-surface particle below the top layer has its surface further up than
+        # half a spacing: with p = 0 there, a spread two or three particles thick carries
+        # only 0.7 of its weight by its free-surface particles' pressure (Mix 1's J-ring,
+        # the ring from 220 to 300 mm, 17.5 s), and the rest by the plug's viscosity
+        depth = np.full(n, SURFACE_OFFSET)
+        if ph.surface_table:
+            fill = op.surface_kernel_sum(off, idx, r_ij, xa, vol_a, ph.h, wall_a, outward, free)
+            depth = surface_depth(fill / ph.lattice_density, ph.surface_table)
+        w_surf = op.surface_weights(off, idx, xa, c, free, outward, depth * ph.dx)
     robin = free & (w_surf > 0) & (gc_norm * ph.h > 0.5 * FREE_SURFACE_GRADIENT)
     closed = dist.count(int(free.sum())) == 0
     source = op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt)

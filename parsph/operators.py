@@ -391,10 +391,10 @@ def wall_pressure_source(offsets, indices, x, v, rho, weights, is_wall, dt):
 
 @njit(cache=True)
 def surface_weights(offsets, indices, x, weights, free, normal, delta):
-    r"""w_i = \sum_j c_ij (r_ij . n_i) / delta for free-surface particles (0 elsewhere).
+    r"""w_i = \sum_j c_ij (r_ij . n_i) / delta_i for free-surface particles (0 elsewhere).
 
     With :math:`w_i p_i` added to its row, a free-surface particle sees p = 0 at the
-    surface, a distance delta beyond it along its outward normal n_i, instead of at its
+    surface, a distance delta_i beyond it along its outward normal n_i, instead of at its
     own centre: a pressure linear in the depth that vanishes at the surface then solves
     the row exactly, which removes the first-order offset rho g delta of imposing p = 0
     on the particle itself."""
@@ -408,7 +408,35 @@ def surface_weights(offsets, indices, x, weights, free, normal, delta):
             j = indices[k]
             acc += weights[k] * ((x[i, 0] - x[j, 0]) * normal[i, 0] + (x[i, 1] - x[j, 1]) * normal[i, 1]
                                  + (x[i, 2] - x[j, 2]) * normal[i, 2])
-        out[i] = acc / delta
+        out[i] = acc / delta[i]
+    return out
+
+
+@njit(cache=True)
+def surface_kernel_sum(offsets, indices, dist, x, vol, h, is_wall, normal, rows):
+    r"""\sum_j V_j W_ij with the particle itself, over the neighbours of the rows with
+    ``rows[i]`` but the wall particles beyond i along its outward normal n_i,
+    :math:`(x_j - x_i) \cdot n_i > 0` (0 on the other rows): how full a free-surface
+    particle's support is on the mix's side of its surface. A wall below the surface (a
+    plate under a spread) fills the support as the mix would; one that rises above it
+    (a cone, a bar, the side of a box) is not mix above the particle. The cut is at the
+    particle's centre, not at its surface, so that a wall beside a particle one layer
+    down leaves out a little too much (on a lattice it reads 1.29 spacings deep, not
+    1.5)."""
+    n = len(offsets) - 1
+    out = np.zeros(n)
+    for i in range(n):
+        if not rows[i]:
+            continue
+        acc = vol[i] * w_wendland(0.0, h)
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            if is_wall[j]:
+                d0, d1, d2 = difference(x, i, j)
+                if d0 * normal[i, 0] + d1 * normal[i, 1] + d2 * normal[i, 2] < 0.0:
+                    continue
+            acc += vol[j] * w_wendland(dist[k], h)
+        out[i] = acc
     return out
 
 

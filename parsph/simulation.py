@@ -22,7 +22,8 @@ from .fibres import fibre_count, place_fibres
 from .h5io import code_version
 from .health import HealthCheck, RunFailure, RunInterrupted, speed_limit
 from .interrupt import StopRequest
-from .isph import CGFailure, Physics, lattice_kernel_sum, lattice_laplacian_factor, step, time_step
+from .isph import (CGFailure, Physics, lattice_kernel_sum, lattice_laplacian_factor, step, surface_depth_table,
+                   time_step)
 from .kinds import FIBRE_END, FLUID, WALL
 from .neighbours import build_neighbours
 from .progress import LOG_NAME, Progress
@@ -56,6 +57,7 @@ def physics_from_config(cfg) -> Physics:
         rheology_from_prediction=s.rheology_from_prediction,
         keep_mix_out=cfg.walls.keep_mix_out,
         free_surface_hysteresis=s.free_surface_hysteresis,
+        surface_table=surface_depth_table(cfg.h_over_dx) if s.surface_offset == "kernel-sum" else (),
     )
 
 

@@ -90,7 +90,7 @@ SCHEMA_DEFAULTS = {
     "solver.viscous_rtol": 1e-8, "solver.cg_maxiter": 5000, "solver.free_surface_threshold": 2.2,
     "solver.shifting": 2.0, "solver.density_relaxation": 0.01, "solver.picard_iterations": 1, "solver.max_steps": 0,
     "solver.preconditioner": "two-level", "solver.incremental_projection": True,
-    "solver.rheology_from_prediction": False,
+    "solver.rheology_from_prediction": False, "solver.surface_offset": "kernel-sum",
     "solver.free_surface_hysteresis": 0.15, "solver.neighbour_skin": 0.0, "walls.slip": False,
     "output.interval_s": 0.1, "output.checkpoint_interval_s": 1.0, "output.quiet": False,
     "parallel.axis": 0,

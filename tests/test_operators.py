@@ -124,6 +124,49 @@ def test_passes_over_some_rows_leave_the_others_at_their_stated_values(cube):
         assert np.any(a[~rows] != 0.0)
 
 
+def test_surface_depth_reads_a_flat_surface_off_the_kernel_sum():
+    """On a resting lattice under a flat surface, a particle's kernel sum (over the
+    lattice's) gives back its depth: half a spacing on the top layer, 1.5 one layer
+    down; a wall above the particle does not count as mix, the plate below it does."""
+    from parsph.isph import SURFACE_DEPTH_MAX, SURFACE_OFFSET, lattice_kernel_sum, surface_depth, surface_depth_table
+
+    table = surface_depth_table(H / DX)
+    c, d = np.array(table[0]), np.array(table[1])
+    assert d[0] == SURFACE_OFFSET and d[-1] == SURFACE_DEPTH_MAX and np.all(np.diff(c) > 0)
+    # a layer three particles deep on a plate two deep, a wall standing above its surface
+    # on one side (x < 0)
+    grid = lattice((0, 0, 0), (1.2, 1.2, 0.3), DX)
+    plate = grid[grid[:, 2] < 0.2].copy()
+    plate[:, 2] -= 0.2
+    side = lattice((-0.3, 0, 0), (0.0, 1.2, 0.6), DX)
+    x = np.concatenate([grid, plate, side])
+    is_wall = np.arange(len(x)) >= len(grid)
+    off, idx, r = build_neighbours(x, 2 * H, len(x))[:3]
+    vol = np.full(len(x), DX ** 3)
+    up = np.zeros((len(x), 3))
+    up[:, 2] = 1.0
+    rows = ~is_wall
+    fill = op.surface_kernel_sum(off, idx, r, x, vol, H, is_wall, up, rows) / lattice_kernel_sum(H / DX)
+    away = rows & (np.abs(x[:, 1] - 0.6) < 0.3)
+    middle = away & (np.abs(x[:, 0] - 0.6) < 0.3)
+    beside = away & (x[:, 0] < DX)
+    for layer, depth, low in ((0.25, 0.5, 0.35), (0.15, 1.5, 1.2)):
+        at = np.isclose(x[:, 2], layer)
+        assert np.allclose(surface_depth(fill[middle & at], table), depth, atol=1e-9)
+        # beside the wall, the wall's particles below the particle's centre fill the
+        # support as the mix would; those above it, below the surface, are left out
+        # with the rest of the wall above it (1.29 spacings one layer down)
+        got = surface_depth(fill[beside & at], table)
+        assert np.all((got > low) & (got < depth + 0.15)), got
+    # the bottom layer, on the plate, one and a half spacings below the top layer
+    assert np.allclose(surface_depth(fill[middle & np.isclose(x[:, 2], 0.05)], table), SURFACE_DEPTH_MAX)
+    assert np.all(fill[is_wall] == 0.0)
+    # counting the wall above the surface would put the particle beside it deeper
+    everything = op.surface_kernel_sum(off, idx, r, x, vol, H, np.zeros(len(x), np.bool_), up, rows)
+    top_beside = beside & np.isclose(x[:, 2], 0.25)
+    assert np.all(everything[top_beside] > fill[top_beside] * 1.05)
+
+
 def test_apparent_bingham_viscosity():
     gdot = np.array([0.0, 1e-12, 1e-6, 1e-3, 1.0, 100.0])
     eta, tau0, m = 40.0, 16.0, 1e5

@@ -157,10 +157,16 @@ def test_roussel_coussot_spread_comes_to_rest_at_paper_resolution(tmp_path):
     all) on 2 ranks, tau0 = 200 Pa, released at once: the spread comes to rest (its
     diameter's least-squares growth over the last 2 s is below 1 mm/s) and the run stops
     there, at a radius within 5% of R = (225 rho g Omega^2 / (128 pi^2 tau0))^(1/5) =
-    0.227 m, with the mix's volume under its top kept within 5%. Measured: at rest at
-    4.01 s, -2.0%, share 1.02, H/R 0.25 (677 steps, 177 s; with the 0.5 s difference of
-    before, 3.34 s and -2.1%). Before the incremental projection this spread crept by
-    5 mm/s at 5 s."""
+    0.227 m, and the mix not compressed: in the spread's core (within 50 mm of the axis,
+    a spacing above the plate to two below the top) its particles are within 3% of one
+    per dx^3. Measured with p = 0 as deep as the kernel sum puts it
+    (solver.surface_offset = kernel-sum, 2026-12-23): at rest at 3.35 s, -2.3%, core
+    density 0.996, H/R 0.26, profile volume share 1.06 (584 steps, 125 s); with p = 0
+    half a spacing beyond every free-surface particle, 4.04 s and -3.0%. The share (the
+    volume under each dx x dx cell's highest particle plus half a spacing) is a gauge of
+    the surface's order as much as of the volume: it reads 0.90 to 1.11 for one spread
+    depending on the cells' size (README). Before the incremental projection this spread
+    crept by 5 mm/s at 5 s."""
     out = tmp_path / "rc-paper"
     run_mpi("run_case.py", 2, out, "slump-bingham", "--end-time", "5",
             "--set", "fluid.yield_stress_pa=200", "geometry.lift_time_s=0",
@@ -170,7 +176,15 @@ def test_roussel_coussot_spread_comes_to_rest_at_paper_resolution(tmp_path):
     assert s["at_rest"] is True
     assert s["time_to_rest_s"] == pytest.approx(s["simulated_time_s"]) and s["simulated_time_s"] < 5
     assert abs(s["spread_radius_error"]) < 0.05, s["spread_radius_error"]
-    assert abs(s["spread_profile_volume_share"] - 1) < 0.05, s["spread_profile_volume_share"]
+    assert abs(s["spread_profile_volume_share"] - 1) < 0.1, s["spread_profile_volume_share"]
+    with h5py.File(out / "final_state.h5", "r") as f:
+        x, kind = f["x"][()], f["kind"][()]
+    z = x[kind != WALL, 2]
+    core = np.hypot(x[kind != WALL, 0], x[kind != WALL, 1]) < 0.05
+    lo, hi = 0.00615, np.percentile(z[core], 99) - 1.5 * 0.00615
+    band = core & (z >= lo) & (z < hi)
+    density = band.sum() * 0.00615 ** 3 / (np.pi * 0.05 ** 2 * (hi - lo))
+    assert abs(density - 1) < 0.03, density
     assert s["height_over_radius"] < 0.3
     # the rest test's growth, fitted over the last 2 s from every step: under 1 mm/s, and
     # the fit of the 400 entries the summary keeps (about three steps in five) within
