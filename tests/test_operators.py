@@ -158,7 +158,7 @@ def test_surface_depth_reads_a_flat_surface_off_the_kernel_sum():
         # with the rest of the wall above it (1.29 spacings one layer down)
         got = surface_depth(fill[beside & at], table)
         assert np.all((got > low) & (got < depth + 0.15)), got
-    # the bottom layer, on the plate, one and a half spacings below the top layer
+    # the bottom layer, on the plate, two layers down: beyond the table, at its deepest
     assert np.allclose(surface_depth(fill[middle & np.isclose(x[:, 2], 0.05)], table), SURFACE_DEPTH_MAX)
     assert np.all(fill[is_wall] == 0.0)
     # counting the wall above the surface would put the particle beside it deeper
