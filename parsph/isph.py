@@ -146,12 +146,17 @@ class CGFailure(RuntimeError):
                          f"(relative residual {self.residual:.2e})" + (f": {pockets}" if pockets else ""))
 
 
-def _lattice(h_over_dx: float) -> np.ndarray:
-    """|k| for the integer vectors k within the kernel support 2h (in units of dx)."""
+def _lattice_points(h_over_dx: float) -> np.ndarray:
+    """The integer vectors k of a cube that holds the kernel support 2h (in units of dx),
+    as floats, shape (m, 3)."""
     reach = int(np.ceil(2 * h_over_dx))
     k = np.arange(-reach, reach + 1)
-    g = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3)
-    return np.sqrt((g ** 2).sum(axis=1).astype(float))
+    return np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3).astype(float)
+
+
+def _lattice(h_over_dx: float) -> np.ndarray:
+    """|k| for the integer vectors k of :func:`_lattice_points`."""
+    return np.sqrt((_lattice_points(h_over_dx) ** 2).sum(axis=1))
 
 
 def lattice_laplacian_factor(h_over_dx: float) -> float:
@@ -194,10 +199,8 @@ def surface_depth_table(h_over_dx: float) -> tuple[tuple, tuple]:
     (:func:`surface_depth`)."""
     from .kernels import w_wendland
 
-    reach = int(np.ceil(2 * h_over_dx))
-    k = np.arange(-reach, reach + 1)
-    g = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3).astype(float)
-    w = np.array([w_wendland(r, h_over_dx) for r in np.sqrt((g ** 2).sum(axis=1))])
+    g = _lattice_points(h_over_dx)
+    w = np.array([w_wendland(r, h_over_dx) for r in _lattice(h_over_dx)])
     d = np.linspace(SURFACE_OFFSET, SURFACE_DEPTH_MAX, 21)
     c = [float((w * np.clip(di - g[:, 2] + 0.5, 0.0, 1.0)).sum() / w.sum()) for di in d]
     return tuple(c), tuple(float(di) for di in d)
