@@ -367,6 +367,10 @@ SCHEMA: tuple[Param, ...] = (
           "(solver.rheology_from_prediction); 0: solver.body_force_dt throughout (and with an "
           "instant removal)",
           min=0.0, max=1.0),
+    Param("solver.dt_max_after_lift_s", float, 0.0, "s",
+          "largest time step once a lifted wall has stopped (with "
+          "solver.body_force_dt_after_lift); 0: solver.dt_max_s throughout",
+          min=0.0),
     Param("solver.preconditioner", str, "two-level", "",
           "preconditioner of both CG solves: two-level (Jacobi plus a coarse correction on "
           "cells of 3 dx; iteration counts independent of the rank count) or jacobi",
@@ -1343,11 +1347,15 @@ def _check_slump(cfg: Any) -> str | None:
 #: this factor is kept for the lift, and the longer step taken after it (below)
 SLUMP_BODY_FORCE_DT = 0.25
 #: the slump's factor once the cone has stopped (solver.body_force_dt_after_lift, with the
-#: strain rate from the prediction): 10 ms steps at the paper's spacing after the 2 s lift
-#: (the default solver.dt_max_s). Mix 1's t500, read during the lift, does not move, its
-#: spread at 20 s moves by -0.3%, in 2,178 steps against 2,899 (README, Performance, "A
-#: longer step after the lift")
-SLUMP_BODY_FORCE_DT_AFTER_LIFT = 0.35
+#: strain rate from the prediction): 20 ms steps at the paper's spacing after the 2 s lift
+#: (SLUMP_DT_MAX_AFTER_LIFT_S), where the CFL limit allows them. Against 0.35 and 10 ms (README,
+#: Performance, "Twice the step after the lift"): t500, read during the lift, does not
+#: move; Mix 2's SF 755.5 against 755.9 mm, at rest at 57.26 against 58.77 s, in 867
+#: against 1,296 s on 2 ranks; Mix 1 from its 20 s state SF 712.2 against 712.3 mm
+SLUMP_BODY_FORCE_DT_AFTER_LIFT = 0.7
+#: the slump's longest step once the cone has stopped (solver.dt_max_after_lift_s); the
+#: lift keeps the general 10 ms
+SLUMP_DT_MAX_AFTER_LIFT_S = 0.02
 #: the relative residual of both CG solves of the slump and the J-ring (the general 1e-8
 #: is kept for the verification cases and the L-boxes, whose figures were measured with
 #: it; the tests that compare rank counts set 1e-10 themselves): from
@@ -1399,6 +1407,7 @@ def _slump_mix(name: str):
          # the paper's resolution: 23,581 particles in the 5.50 L cone
          "spacing_m": 0.00615, "end_time_s": 20.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT,
          "solver.body_force_dt_after_lift": SLUMP_BODY_FORCE_DT_AFTER_LIFT,
+         "solver.dt_max_after_lift_s": SLUMP_DT_MAX_AFTER_LIFT_S,
          "solver.pressure_rtol": SLUMP_CG_RTOL, "solver.viscous_rtol": SLUMP_CG_RTOL,
          "solver.neighbour_skin": SLUMP_NEIGHBOUR_SKIN},
         check=_check_slump,

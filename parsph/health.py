@@ -197,7 +197,8 @@ class HealthCheck:
                       mass_drift=abs(total[_C["mass_kg"]] / ref["mass_kg"] - 1.0),
                       fibre_arrivals=int(total[_C["fibre_arrivals"]]))
         unstable = ("the step has gone unstable: try a smaller time step (solver.cfl, "
-                    "solver.dt_max_s, solver.body_force_dt, solver.body_force_dt_after_lift) "
+                    "solver.dt_max_s, solver.dt_max_after_lift_s, solver.body_force_dt, "
+                    "solver.body_force_dt_after_lift) "
                     "or a finer spacing")
         bug = ("this is a bug, please report it with the run directory; a restart from the "
                "last good state (on another rank count too) may get past it")
@@ -223,7 +224,7 @@ class HealthCheck:
                 out.problems.append(cg_failure.pockets)
                 out.advice.append("keep the mix out of the walls (walls.keep_mix_out = true, the "
                                   "L-boxes' default), or take a smaller time step (solver.cfl, "
-                                  "solver.dt_max_s, solver.body_force_dt_after_lift)")
+                                  "solver.dt_max_s, solver.dt_max_after_lift_s, solver.body_force_dt_after_lift)")
             else:
                 out.advice.append(f"raise solver.cg_maxiter, loosen solver.{solver}_rtol, or take a "
                                   f"smaller time step (solver.cfl, solver.dt_max_s): a CG that stalls "

@@ -65,7 +65,8 @@ def physics_after_lift(cfg, ph: Physics) -> Physics | None:
     """The step's numbers once a case's lifted wall (the slump's cone, the L-box's gate)
     has stopped, with ``solver.body_force_dt_after_lift`` set (None without it, for a
     case without a lift, and for an instant removal, which has no lift to end): the
-    body-force limit dt <= C sqrt(h/|g|) with that C, and the strain rate from the last
+    body-force limit dt <= C sqrt(h/|g|) with that C, the longest step
+    ``solver.dt_max_after_lift_s`` (where set), and the strain rate from the last
     viscous prediction (``solver.rheology_from_prediction``), without which a resting
     plug creeps at the longer step (README, Performance). The lift, where the mix falls
     out of the cone and its t500 is read, keeps the step of ``solver.body_force_dt``."""
@@ -73,7 +74,8 @@ def physics_after_lift(cfg, ph: Physics) -> Physics | None:
     c = cfg.solver.body_force_dt_after_lift
     if c <= 0 or not (hasattr(case, "lift_speed") and case.lift_speed(cfg) > 0):
         return None
-    return dataclasses.replace(ph, body_force_dt=c, rheology_from_prediction=True)
+    dt_max = cfg.solver.dt_max_after_lift_s if cfg.solver.dt_max_after_lift_s > 0 else ph.dt_max
+    return dataclasses.replace(ph, body_force_dt=c, dt_max=dt_max, rheology_from_prediction=True)
 
 
 #: the key of the random stream that picks the aggregate particles

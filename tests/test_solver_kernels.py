@@ -227,29 +227,35 @@ def test_time_step_splits_the_last_two_steps_evenly(remaining, expected):
 def test_the_physics_after_a_lift():
     """solver.body_force_dt_after_lift: none without it, without a lift or with an
     instant removal; with it, that body-force factor and the strain rate from the
-    prediction, the rest as before the lift's end. The seed's slumps have 0.35, their
-    L-boxes 0.08 (a shorter step than the lift's 0.25 once the gate has stopped) and
-    keep their mix out of the walls; the slumps and J-rings do not."""
+    prediction, the rest as before the lift's end. The seed's slumps have 0.7 and a
+    longest step of 20 ms after the lift (10 ms before it), their L-boxes 0.08 (a
+    shorter step than the lift's 0.25 once the gate has stopped) and keep their mix out
+    of the walls; the slumps and J-rings do not."""
     for case, sets in [("slump-mix1", ["solver.body_force_dt_after_lift=0"]),
                        ("slump-mix1", ["geometry.lift_time_s=0"]),
                        ("slump-bingham", []),
                        ("hydrostatic", ["solver.body_force_dt_after_lift=0.35"])]:
         cfg = load_config(case, sets)
         assert physics_after_lift(cfg, physics_from_config(cfg)) is None, (case, sets)
-    assert load_config("slump-mix2").solver.body_force_dt_after_lift == 0.35
+    for case in ("slump-mix2", "jring-mix1"):
+        cfg = load_config(case)
+        ph = physics_from_config(cfg)
+        after = physics_after_lift(cfg, ph)
+        assert ph.dt_max == 0.01 and after.dt_max == 0.02 and after.body_force_dt == 0.7
     for case in ("lbox-mix1", "lbox-mix2"):
         cfg = load_config(case, [], spacing=0.02)
         after = physics_after_lift(cfg, physics_from_config(cfg))
         assert after.body_force_dt == 0.08 and after.rheology_from_prediction
+        assert after.dt_max == physics_from_config(cfg).dt_max
         assert cfg.walls.keep_mix_out and after.keep_mix_out
     assert not load_config("slump-mix1").walls.keep_mix_out
     assert not load_config("jring-mix2").walls.keep_mix_out
     cfg = load_config("slump-mix1", [])
     ph = physics_from_config(cfg)
     after = physics_after_lift(cfg, ph)
-    assert after.body_force_dt == 0.35 and after.rheology_from_prediction
+    assert after.body_force_dt == 0.7 and after.rheology_from_prediction
     assert not ph.rheology_from_prediction and ph.body_force_dt == 0.25
-    assert dataclasses.replace(after, body_force_dt=0.25, rheology_from_prediction=False) == ph
+    assert dataclasses.replace(after, body_force_dt=0.25, dt_max=0.01, rheology_from_prediction=False) == ph
 
 
 def test_pockets_are_the_unknowns_with_no_path_to_a_known_pressure():
