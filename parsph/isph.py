@@ -367,9 +367,31 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         off, idx, r_ij = filter_neighbours(lists.offsets, lists.indices, xa, support)
     tm.lap("neighbours")
     wall = ps["kind"] == WALL
+    normal_a = np.concatenate([ps["wall_normal"], gh["wall_normal"]])
+    depth_a = np.concatenate([ps["wall_depth"], gh["wall_depth"]])
+    v_a = np.concatenate([ps["v"], gh["v"]])
+    # slip walls do not shear the fluid: beta = -1 makes them move with it
+    slip_a = ph.slip_walls | (np.concatenate([ps["wall_slip"], gh["wall_slip"]]) != 0)
+    beta_a = np.where(slip_a, -1.0, NO_SLIP_BETA_MAX)
+    # the strain rate of the last prediction, not of u^n: the projection's correction
+    # dt grad(p^{n+1} - p^n)/rho carries a particle-scale noise that the viscous solve
+    # never sees. At rest (Roussel & Coussot, 200 Pa, the paper's spacing, a body-force
+    # factor of 0.5) it shears u^n at a median 0.1 to 0.5/s, which yields a plug that
+    # stands exactly at its yield stress, and the spread creeps on at 8 to 10 mm/s; from
+    # the prediction it comes to rest (walls keep their prescribed velocity). Not the
+    # default: it moves Mix 1's t500 by 1.3% at the same step (README, Performance); the
+    # slump cases take it after the lift, with their longer step (physics_after_lift)
+    u_a = v_a
+    if ph.rheology_from_prediction:
+        u_a = np.where((kind_a == WALL)[:, None], v_a,
+                       np.concatenate([ps[PREDICTED], gh[PREDICTED]]))
+    # the last pressure, whose gradient the predictor feels (below)
+    p_old = (np.concatenate([ps["p"], dist.refresh(ps["p"])]) if ph.incremental_projection
+             else np.zeros(len(xa)))
     # a wall's row needs none of the sums, nor a velocity gradient, viscous weights or
     # a pressure gradient below: about a fifth of a late slump's pairs
-    divr, gc, corr, vsum = op.support_sums(off, idx, r_ij, xa, vol_a, h, ph.dx, ~wall)
+    divr, gc, corr, vsum, gp_old, grad_u = op.start_sums(off, idx, r_ij, xa, vol_a, h, ph.dx, ~wall, p_old, u_a,
+                                                         kind_a == WALL, normal_a, depth_a, beta_a)
     gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
     # div r alone misses surface particles beside a wall that rises above the fluid
     # (the wall fills their support); a lopsided support (|grad C| h large) finds them
@@ -389,12 +411,6 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # viscosity from the velocity at the start of the step, then (picard_iterations > 1)
     # from the predicted velocity, until the prediction moves by less than
     # PICARD_TOLERANCE of the largest speed
-    normal_a = np.concatenate([ps["wall_normal"], gh["wall_normal"]])
-    depth_a = np.concatenate([ps["wall_depth"], gh["wall_depth"]])
-    v_a = np.concatenate([ps["v"], gh["v"]])
-    # slip walls do not shear the fluid: beta = -1 makes them move with it
-    slip_a = ph.slip_walls | (np.concatenate([ps["wall_slip"], gh["wall_slip"]]) != 0)
-    beta_a = np.where(slip_a, -1.0, NO_SLIP_BETA_MAX)
     # incremental projection (van Kan 1986): the predictor feels the last step's pressure
     # gradient besides the body force. At rest the two balance and the viscous solve sees
     # no load; without it every step loads the predictor with a step of free fall
@@ -403,27 +419,18 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # spread's weight and the remainder keeps it shearing at 0.15 to 0.35/s, far above
     # 1/m: a Bingham spread then creeps instead of coming to rest
     accel = np.broadcast_to(np.asarray(ph.gravity, dtype=np.float64), (n, 3)).copy()
-    gp_old = None
     if ph.incremental_projection:
-        p_old = np.concatenate([ps["p"], dist.refresh(ps["p"])])
-        gp_old = op.gradient(off, idx, r_ij, xa, p_old, vol_a, corr, h, ~wall)
         accel -= gp_old / ps["rho"][:, None]
-    # the strain rate of the last prediction, not of u^n: the projection's correction
-    # dt grad(p^{n+1} - p^n)/rho carries a particle-scale noise that the viscous solve
-    # never sees. At rest (Roussel & Coussot, 200 Pa, the paper's spacing, a body-force
-    # factor of 0.5) it shears u^n at a median 0.1 to 0.5/s, which yields a plug that
-    # stands exactly at its yield stress, and the spread creeps on at 8 to 10 mm/s; from
-    # the prediction it comes to rest (walls keep their prescribed velocity). Not the
-    # default: it moves Mix 1's t500 by 1.3% at the same step (README, Performance); the
-    # slump cases take it after the lift, with their longer step (physics_after_lift)
-    u_a = v_a
-    if ph.rheology_from_prediction:
-        u_a = np.where((kind_a == WALL)[:, None], v_a,
-                       np.concatenate([ps[PREDICTED], gh[PREDICTED]]))
-    v_star, vis_iters = ps["v"], 0
+    else:
+        gp_old = None
+    # the viscous solve starts from the last step's prediction where it is kept: nearer
+    # the new one than u^n, which carries the last projection's correction. From Mix 1's
+    # 20 s state (41 steps, 2 ranks) 12.0 viscous iterations a step against 14.8, the
+    # velocities the same to 2e-9 m/s (the solve's tolerance; README, Performance)
+    v_star, vis_iters = (ps[PREDICTED] if ph.rheology_from_prediction else ps["v"]), 0
     for sweep in range(ph.picard_iterations):
-        grad = op.velocity_gradient(off, idx, r_ij, xa, u_a, vol_a, corr, h, kind_a == WALL, normal_a,
-                                    depth_a, ph.dx, beta_a)
+        grad = grad_u if sweep == 0 else op.velocity_gradient(off, idx, r_ij, xa, u_a, vol_a, corr, h,
+                                                              kind_a == WALL, normal_a, depth_a, ph.dx, beta_a)
         gdot = op.shear_rate(grad)
         # a wall has no rheology: its viscosity enters no weight (op.viscous_weights)
         eta = np.where(wall, 0.0, apparent_viscosity(gdot, ph.eta, ph.tau0, ph.m_reg, ph.eta_cap))

@@ -53,12 +53,37 @@ def support_sums(offsets, indices, dist, x, vol, h, dx, rows):
     Only the rows with ``rows[i]`` are summed; the others get div r = 0, grad C = 0,
     L = I and the particle's own kernel sum (a step needs none of them for a wall).
 
-    Returns ``(divr, gradc, corr, vsum)``, shapes (n,), (n, 3), (n, 3, 3), (n,)."""
+    Returns ``(divr, gradc, corr, vsum)``, shapes (n,), (n, 3), (n, 3, 3), (n,): the
+    first four of :func:`start_sums`, which the step calls (with no field to take the
+    gradients of)."""
+    n_all = x.shape[0]
+    none = np.zeros(n_all)
+    walls = np.zeros(n_all, np.bool_)
+    return start_sums(offsets, indices, dist, x, vol, h, dx, rows, none, np.zeros((n_all, 3)), walls,
+                      np.zeros((n_all, 3)), none, none)[:4]
+
+
+@njit(cache=True)
+def start_sums(offsets, indices, dist, x, vol, h, dx, rows, p, u, is_wall, normal, depth, beta_max):
+    r"""What the start of a step sums over the pairs, in one pass (they share the pair's
+    distance, its kernel gradient and the row's correction L_i): the sums of
+    :func:`support_sums`, the corrected gradient of ``p`` of :func:`gradient` and the
+    velocity gradient of ``u`` of :func:`velocity_gradient`, each equal bit for bit to
+    what those functions give (the same sums in the same order) for the rows with
+    ``rows[i]``; the step passes the rows that are not walls, which is what
+    :func:`velocity_gradient` sums. One pass instead of three spares the second and
+    third reading of each pair's neighbour, distance and position and the kernel's
+    evaluation (``normal``, ``depth``, ``beta_max``: :func:`velocity_gradient`).
+
+    Returns ``(divr, gradc, corr, vsum, grad_p, grad_u)``, shapes (n,), (n, 3),
+    (n, 3, 3), (n,), (n, 3), (n, 3, 3)."""
     n = len(offsets) - 1
     divr = np.zeros(n)
     gradc = np.zeros((n, 3))
     corr = np.zeros((n, 3, 3))
     vsum = np.empty(n)
+    grad_p = np.zeros((n, 3))
+    grad_u = np.zeros((n, 3, 3))
     m = np.empty((3, 3))
     w0 = w_wendland(0.0, h)
     wdx = w_wendland(dx, h)
@@ -77,6 +102,10 @@ def support_sums(offsets, indices, dist, x, vol, h, dx, rows):
         # not: 10% of the pass)
         m00 = m01 = m02 = m11 = m12 = m22 = 0.0
         s = vol[i] * w0
+        p0 = 0.0
+        p1 = 0.0
+        p2 = 0.0
+        t00 = t01 = t02 = t10 = t11 = t12 = t20 = t21 = t22 = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             d0, d1, d2 = difference(x, i, j)
@@ -98,6 +127,25 @@ def support_sums(offsets, indices, dist, x, vol, h, dx, rows):
             m12 -= d1 * d2 * f
             m22 -= d2 * d2 * f
             s += vol[j] * w
+            fp = vol[j] * (p[j] - p[i]) * fr
+            p0 += fp * d0
+            p1 += fp * d1
+            p2 += fp * d2
+            fv = vol[j] * fr
+            if is_wall[j]:
+                fv *= 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
+            dv0 = (u[j, 0] - u[i, 0]) * fv
+            dv1 = (u[j, 1] - u[i, 1]) * fv
+            dv2 = (u[j, 2] - u[i, 2]) * fv
+            t00 += dv0 * d0
+            t01 += dv0 * d1
+            t02 += dv0 * d2
+            t10 += dv1 * d0
+            t11 += dv1 * d1
+            t12 += dv1 * d2
+            t20 += dv2 * d0
+            t21 += dv2 * d1
+            t22 += dv2 * d2
         divr[i] = acc
         gradc[i, 0] = g0
         gradc[i, 1] = g1
@@ -106,7 +154,24 @@ def support_sums(offsets, indices, dist, x, vol, h, dx, rows):
         m[0, 0], m[0, 1], m[0, 2] = m00, m01, m02
         m[1, 1], m[1, 2], m[2, 2] = m11, m12, m22
         _invert_correction(m, corr, i)
-    return divr, gradc, corr, vsum
+        for c in range(3):
+            grad_p[i, c] = corr[i, c, 0] * p0 + corr[i, c, 1] * p1 + corr[i, c, 2] * p2
+        _apply_correction(t00, t01, t02, t10, t11, t12, t20, t21, t22, corr, i, grad_u)
+    return divr, gradc, corr, vsum, grad_p, grad_u
+
+
+@njit(cache=True, inline="always")
+def _apply_correction(t00, t01, t02, t10, t11, t12, t20, t21, t22, corr, i, out):
+    """out[i] = T L_i^T for the sums T of :func:`velocity_gradient`."""
+    out[i, 0, 0] = t00 * corr[i, 0, 0] + t01 * corr[i, 0, 1] + t02 * corr[i, 0, 2]
+    out[i, 0, 1] = t00 * corr[i, 1, 0] + t01 * corr[i, 1, 1] + t02 * corr[i, 1, 2]
+    out[i, 0, 2] = t00 * corr[i, 2, 0] + t01 * corr[i, 2, 1] + t02 * corr[i, 2, 2]
+    out[i, 1, 0] = t10 * corr[i, 0, 0] + t11 * corr[i, 0, 1] + t12 * corr[i, 0, 2]
+    out[i, 1, 1] = t10 * corr[i, 1, 0] + t11 * corr[i, 1, 1] + t12 * corr[i, 1, 2]
+    out[i, 1, 2] = t10 * corr[i, 2, 0] + t11 * corr[i, 2, 1] + t12 * corr[i, 2, 2]
+    out[i, 2, 0] = t20 * corr[i, 0, 0] + t21 * corr[i, 0, 1] + t22 * corr[i, 0, 2]
+    out[i, 2, 1] = t20 * corr[i, 1, 0] + t21 * corr[i, 1, 1] + t22 * corr[i, 1, 2]
+    out[i, 2, 2] = t20 * corr[i, 2, 0] + t21 * corr[i, 2, 1] + t22 * corr[i, 2, 2]
 
 
 @njit(cache=True, inline="always")
@@ -171,7 +236,6 @@ def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, norma
     is zero: a wall has no rheology, so nothing reads its gradient."""
     n = len(offsets) - 1
     out = np.zeros((n, 3, 3))
-    t = np.empty((3, 3))
     for i in range(n):
         if is_wall[i]:
             continue
@@ -197,12 +261,7 @@ def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, norma
             t20 += dv2 * d0
             t21 += dv2 * d1
             t22 += dv2 * d2
-        t[0, 0], t[0, 1], t[0, 2] = t00, t01, t02
-        t[1, 0], t[1, 1], t[1, 2] = t10, t11, t12
-        t[2, 0], t[2, 1], t[2, 2] = t20, t21, t22
-        for a in range(3):
-            for b in range(3):
-                out[i, a, b] = t[a, 0] * corr[i, b, 0] + t[a, 1] * corr[i, b, 1] + t[a, 2] * corr[i, b, 2]
+        _apply_correction(t00, t01, t02, t10, t11, t12, t20, t21, t22, corr, i, out)
     return out
 
 

@@ -124,6 +124,31 @@ def test_passes_over_some_rows_leave_the_others_at_their_stated_values(cube):
         assert np.any(a[~rows] != 0.0)
 
 
+def test_the_start_of_a_step_in_one_pass_equals_the_three_passes(cube):
+    """start_sums gives the support sums, the corrected pressure gradient and the
+    velocity gradient (with a plate of no-slip and free-slip wall particles) bit for bit
+    as support_sums, gradient and velocity_gradient do, over the rows that are not
+    walls."""
+    x, off, idx, r, vol, centre = cube
+    rng = np.random.default_rng(11)
+    n = len(x)
+    wall = x[:, 2] < 0.25
+    normal = np.zeros((n, 3))
+    normal[wall, 2] = 1.0
+    depth = np.where(wall, 0.25 - x[:, 2], 0.0)
+    cap = np.where(rng.random(n) < 0.2, -1.0, 1.5)
+    p = rng.random(n)
+    v = rng.random((n, 3))
+    got = op.start_sums(off, idx, r, x, vol, H, DX, ~wall, p, v, wall, normal, depth, cap)
+    sums = op.support_sums(off, idx, r, x, vol, H, DX, ~wall)
+    corr = sums[2]
+    want = (*sums, op.gradient(off, idx, r, x, p, vol, corr, H, ~wall),
+            op.velocity_gradient(off, idx, r, x, v, vol, corr, H, wall, normal, depth, DX, cap))
+    for a, b in zip(got, want):
+        assert a.shape == b.shape and np.array_equal(a, b)
+    assert np.any(got[4][~wall] != 0.0) and np.any(got[5][~wall] != 0.0)
+
+
 def test_surface_depth_reads_a_flat_surface_off_the_kernel_sum():
     """On a resting lattice under a flat surface, a particle's kernel sum (over the
     lattice's) gives back its depth: half a spacing on the top layer, 1.5 one layer
