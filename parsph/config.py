@@ -1347,7 +1347,7 @@ def _check_slump(cfg: Any) -> str | None:
 #: this factor is kept for the lift, and the longer step taken after it (below)
 SLUMP_BODY_FORCE_DT = 0.25
 #: the slump's factor once the cone has stopped (solver.body_force_dt_after_lift, with the
-#: strain rate from the prediction): 20 ms steps at the paper's spacing after the 2 s lift
+#: strain rate from the prediction; not the J-ring's, below): 20 ms steps at the paper's spacing after the 2 s lift
 #: (SLUMP_DT_MAX_AFTER_LIFT_S), where the CFL limit allows them. Against 0.35 and 10 ms (README,
 #: Performance, "Twice the step after the lift"): t500, read during the lift, does not
 #: move; Mix 2's SF 755.5 against 755.9 mm, at rest at 57.26 against 58.77 s, in 867
@@ -1472,15 +1472,24 @@ def _jring_geometry() -> list[Param]:
         Param("geometry.bars", int, 16, "", "number of bars, evenly spaced on the ring", min=3)]
 
 
+#: the J-ring's factor once the cone has stopped, with the general 10 ms as its longest
+#: step: the slump's 0.7 and 20 ms (SLUMP_BODY_FORCE_DT_AFTER_LIFT) made Mix 1's J-ring go
+#: unstable at 28.4 s, from a particle alone between a bar and the plate (2026-12-23,
+#: README, Performance, "Twice the step after the lift")
+JRING_BODY_FORCE_DT_AFTER_LIFT = 0.35
+
+
 def _jring_mix(name: str):
-    """The J-ring of a seed mix: the defaults of its slump case, the bars added."""
+    """The J-ring of a seed mix: the defaults of its slump case but its step after the
+    lift (JRING_BODY_FORCE_DT_AFTER_LIFT), the bars added."""
     slump = CASES[f"slump-{name}"]
     register_case(
         f"jring-{name}",
         f"J-ring (EN 12350-12) of the seed's {name.replace('mix', 'Mix ')}: the slump flow "
         f"through 16 bars of 18 mm on a 300 mm circle; SFJ, t500J, blocking step PJ",
         _jring_geometry(),
-        dict(slump.defaults),
+        {**slump.defaults, "solver.body_force_dt_after_lift": JRING_BODY_FORCE_DT_AFTER_LIFT,
+         "solver.dt_max_after_lift_s": 0.0},
         check=_check_jring,
         fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
     )

@@ -131,7 +131,7 @@ def start_sums(offsets, indices, dist, x, vol, h, dx, rows, p, u, is_wall, norma
             p0 += fp * d0
             p1 += fp * d1
             p2 += fp * d2
-            fv = vol[j] * fr
+            fv = f
             if is_wall[j]:
                 fv *= 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
             dv0 = (u[j, 0] - u[i, 0]) * fv

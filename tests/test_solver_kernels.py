@@ -228,7 +228,8 @@ def test_the_physics_after_a_lift():
     """solver.body_force_dt_after_lift: none without it, without a lift or with an
     instant removal; with it, that body-force factor and the strain rate from the
     prediction, the rest as before the lift's end. The seed's slumps have 0.7 and a
-    longest step of 20 ms after the lift (10 ms before it), their L-boxes 0.08 (a
+    longest step of 20 ms after the lift (10 ms before it), their J-rings 0.35 and
+    10 ms, their L-boxes 0.08 (a
     shorter step than the lift's 0.25 once the gate has stopped) and keep their mix out
     of the walls; the slumps and J-rings do not."""
     for case, sets in [("slump-mix1", ["solver.body_force_dt_after_lift=0"]),
@@ -237,11 +238,11 @@ def test_the_physics_after_a_lift():
                        ("hydrostatic", ["solver.body_force_dt_after_lift=0.35"])]:
         cfg = load_config(case, sets)
         assert physics_after_lift(cfg, physics_from_config(cfg)) is None, (case, sets)
-    for case in ("slump-mix2", "jring-mix1"):
+    for case, factor, dt_max in (("slump-mix2", 0.7, 0.02), ("jring-mix1", 0.35, 0.01)):
         cfg = load_config(case)
         ph = physics_from_config(cfg)
         after = physics_after_lift(cfg, ph)
-        assert ph.dt_max == 0.01 and after.dt_max == 0.02 and after.body_force_dt == 0.7
+        assert ph.dt_max == 0.01 and after.dt_max == dt_max and after.body_force_dt == factor
     for case in ("lbox-mix1", "lbox-mix2"):
         cfg = load_config(case, [], spacing=0.02)
         after = physics_after_lift(cfg, physics_from_config(cfg))
