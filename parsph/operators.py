@@ -105,7 +105,7 @@ def start_sums(offsets, indices, dist, x, vol, h, dx, rows, p, u, is_wall, norma
         p0 = 0.0
         p1 = 0.0
         p2 = 0.0
-        t00 = t01 = t02 = t10 = t11 = t12 = t20 = t21 = t22 = 0.0
+        t = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             d0, d1, d2 = difference(x, i, j)
@@ -134,18 +134,7 @@ def start_sums(offsets, indices, dist, x, vol, h, dx, rows, p, u, is_wall, norma
             fv = f
             if is_wall[j]:
                 fv *= 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
-            dv0 = (u[j, 0] - u[i, 0]) * fv
-            dv1 = (u[j, 1] - u[i, 1]) * fv
-            dv2 = (u[j, 2] - u[i, 2]) * fv
-            t00 += dv0 * d0
-            t01 += dv0 * d1
-            t02 += dv0 * d2
-            t10 += dv1 * d0
-            t11 += dv1 * d1
-            t12 += dv1 * d2
-            t20 += dv2 * d0
-            t21 += dv2 * d1
-            t22 += dv2 * d2
+            t = _velocity_pair(t, u, i, j, fv, d0, d1, d2)
         divr[i] = acc
         gradc[i, 0] = g0
         gradc[i, 1] = g1
@@ -156,13 +145,26 @@ def start_sums(offsets, indices, dist, x, vol, h, dx, rows, p, u, is_wall, norma
         _invert_correction(m, corr, i)
         for c in range(3):
             grad_p[i, c] = corr[i, c, 0] * p0 + corr[i, c, 1] * p1 + corr[i, c, 2] * p2
-        _apply_correction(t00, t01, t02, t10, t11, t12, t20, t21, t22, corr, i, grad_u)
+        _apply_correction(t, corr, i, grad_u)
     return divr, gradc, corr, vsum, grad_p, grad_u
 
 
 @njit(cache=True, inline="always")
-def _apply_correction(t00, t01, t02, t10, t11, t12, t20, t21, t22, corr, i, out):
-    """out[i] = T L_i^T for the sums T of :func:`velocity_gradient`."""
+def _velocity_pair(t, u, i, j, f, d0, d1, d2):
+    """The sums T of :func:`velocity_gradient` (9 scalars, row by row, which stay in
+    registers) with the pair (i, j) added: T += f (u_j - u_i) (x) r_ij."""
+    dv0 = (u[j, 0] - u[i, 0]) * f
+    dv1 = (u[j, 1] - u[i, 1]) * f
+    dv2 = (u[j, 2] - u[i, 2]) * f
+    return (t[0] + dv0 * d0, t[1] + dv0 * d1, t[2] + dv0 * d2,
+            t[3] + dv1 * d0, t[4] + dv1 * d1, t[5] + dv1 * d2,
+            t[6] + dv2 * d0, t[7] + dv2 * d1, t[8] + dv2 * d2)
+
+
+@njit(cache=True, inline="always")
+def _apply_correction(t, corr, i, out):
+    """out[i] = T L_i^T for the sums T of :func:`_velocity_pair`."""
+    t00, t01, t02, t10, t11, t12, t20, t21, t22 = t
     out[i, 0, 0] = t00 * corr[i, 0, 0] + t01 * corr[i, 0, 1] + t02 * corr[i, 0, 2]
     out[i, 0, 1] = t00 * corr[i, 1, 0] + t01 * corr[i, 1, 1] + t02 * corr[i, 1, 2]
     out[i, 0, 2] = t00 * corr[i, 2, 0] + t01 * corr[i, 2, 1] + t02 * corr[i, 2, 2]
@@ -241,7 +243,7 @@ def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, norma
             continue
         # T = sum_j V_j F_ij (v_j - v_i) (x) r_ij, then G = T L^T: L_i is the same for
         # every j of i
-        t00 = t01 = t02 = t10 = t11 = t12 = t20 = t21 = t22 = 0.0
+        t = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             d0, d1, d2 = difference(x, i, j)
@@ -249,19 +251,8 @@ def velocity_gradient(offsets, indices, dist, x, v, vol, corr, h, is_wall, norma
             f = vol[j] * f_wendland(r, h)
             if is_wall[j]:
                 f *= 1.0 + no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
-            dv0 = (v[j, 0] - v[i, 0]) * f
-            dv1 = (v[j, 1] - v[i, 1]) * f
-            dv2 = (v[j, 2] - v[i, 2]) * f
-            t00 += dv0 * d0
-            t01 += dv0 * d1
-            t02 += dv0 * d2
-            t10 += dv1 * d0
-            t11 += dv1 * d1
-            t12 += dv1 * d2
-            t20 += dv2 * d0
-            t21 += dv2 * d1
-            t22 += dv2 * d2
-        _apply_correction(t00, t01, t02, t10, t11, t12, t20, t21, t22, corr, i, out)
+            t = _velocity_pair(t, v, i, j, f, d0, d1, d2)
+        _apply_correction(t, corr, i, out)
     return out
 
 
