@@ -1347,11 +1347,12 @@ def _check_slump(cfg: Any) -> str | None:
 #: this factor is kept for the lift, and the longer step taken after it (below)
 SLUMP_BODY_FORCE_DT = 0.25
 #: the slump's factor once the cone has stopped (solver.body_force_dt_after_lift, with the
-#: strain rate from the prediction; not the J-ring's, below): 20 ms steps at the paper's spacing after the 2 s lift
-#: (SLUMP_DT_MAX_AFTER_LIFT_S), where the CFL limit allows them. Against 0.35 and 10 ms (README,
-#: Performance, "Twice the step after the lift"): t500, read during the lift, does not
-#: move; Mix 2's SF 755.5 against 755.9 mm, at rest at 57.26 against 58.77 s, in 867
-#: against 1,296 s on 2 ranks; Mix 1 from its 20 s state SF 712.2 against 712.3 mm
+#: strain rate from the prediction; not the J-ring's, below): 20 ms steps at the paper's
+#: spacing after the 2 s lift (SLUMP_DT_MAX_AFTER_LIFT_S), where the CFL limit allows
+#: them. Against 0.35 and 10 ms (README, Performance, "Twice the step after the lift"):
+#: t500, read during the lift, does not move; Mix 2's SF 755.5 against 755.9 mm, at rest
+#: at 57.26 against 58.77 s, in 867 against 1,296 s on 2 ranks; Mix 1's 715.4 against
+#: 712.3 mm, in 674.5 against 847 s
 SLUMP_BODY_FORCE_DT_AFTER_LIFT = 0.7
 #: the slump's longest step once the cone has stopped (solver.dt_max_after_lift_s); the
 #: lift keeps the general 10 ms

@@ -224,7 +224,8 @@ class HealthCheck:
                 out.problems.append(cg_failure.pockets)
                 out.advice.append("keep the mix out of the walls (walls.keep_mix_out = true, the "
                                   "L-boxes' default), or take a smaller time step (solver.cfl, "
-                                  "solver.dt_max_s, solver.dt_max_after_lift_s, solver.body_force_dt_after_lift)")
+                                  "solver.dt_max_s, solver.dt_max_after_lift_s, "
+                                  "solver.body_force_dt_after_lift)")
             else:
                 out.advice.append(f"raise solver.cg_maxiter, loosen solver.{solver}_rtol, or take a "
                                   f"smaller time step (solver.cfl, solver.dt_max_s): a CG that stalls "

@@ -125,10 +125,10 @@ def test_passes_over_some_rows_leave_the_others_at_their_stated_values(cube):
 
 
 def test_the_start_of_a_step_in_one_pass_equals_the_three_passes(cube):
-    """start_sums gives the support sums, the corrected pressure gradient and the
-    velocity gradient (with a plate of no-slip and free-slip wall particles) bit for bit
-    as support_sums, gradient and velocity_gradient do, over the rows that are not
-    walls."""
+    """start_sums gives the corrected pressure gradient and the velocity gradient (with
+    a plate of no-slip and free-slip wall particles) bit for bit as gradient and
+    velocity_gradient do, over the rows that are not walls; its support sums are those
+    of support_sums, which the tests above check against exact answers."""
     x, off, idx, r, vol, centre = cube
     rng = np.random.default_rng(11)
     n = len(x)
