@@ -395,6 +395,10 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.free_surface_hysteresis", float, 0.15, "",
           "band of div r about the free-surface threshold within which a particle keeps its "
           "side (0: none)", min=0.0, max=0.5),
+    Param("solver.surface_weight_floor", float, 0.05, "",
+          "least weight of a free-surface particle's p = 0 beyond it, over its row's sum of "
+          "couplings: a particle whose surface direction is unclear follows its neighbours "
+          "(0: it gets p = 0)", min=0.0, max=1.0),
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
     Param("walls.keep_mix_out", bool, False, "",
           "a matrix particle (mix, aggregate) that a step takes into a wall's lattice cell is "

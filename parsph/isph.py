@@ -118,6 +118,7 @@ class Physics:
     keep_mix_out: bool = False  # matrix particles a step takes into a wall are put back on it
     free_surface_hysteresis: float = 0.15  # band of div r within which a particle keeps its side
     surface_table: tuple = ()  # (C, d) of surface_depth_table: p = 0 that deep; (): SURFACE_OFFSET
+    surface_weight_floor: float = 0.05  # least w / sum_j c_ij of a free-surface row (0: p = 0 below w = 0)
 
 
 @dataclass
@@ -579,6 +580,27 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
     return v, res
 
 
+def surface_rows(free, w, gc_h, coupling, floor):
+    r"""(w', robin): the weight w'_i of each free-surface row's p = 0 beyond the particle
+    (added to its diagonal; op.surface_weights gives w) and which free-surface particles
+    are unknowns with that row. The others, with w' = 0, are known, p = 0.
+
+    With ``floor`` = 0: w' = w where w > 0 and the outward normal is clear (|grad C| h
+    above half the detection threshold), else p = 0. With ``floor`` > 0 no particle
+    with couplings (``coupling``, \sum_j c_ij) is set to p = 0:
+    :math:`w'_i = \max(a_i \max(w_i, 0), f \sum_j c_{ij})`, with the normal's clarity
+    a_i rising from 0 to 1 as |grad C| h goes from a quarter to half the detection
+    threshold. w' is then continuous in the particles' positions while a particle stays
+    on the free surface, and where a particle's surface direction is lost its row is
+    :math:`(1 + f) p_i = \langle p_j \rangle_c`: it follows its neighbours."""
+    if floor <= 0:
+        robin = free & (w > 0) & (gc_h > 0.5 * FREE_SURFACE_GRADIENT)
+        return np.where(robin, w, 0.0), robin
+    clear = np.clip(gc_h / (0.25 * FREE_SURFACE_GRADIENT) - 1.0, 0.0, 1.0)
+    w = np.where(free, np.maximum(clear * np.maximum(w, 0.0), floor * coupling), 0.0)
+    return w, free & (w > 0)
+
+
 def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm):
     n = len(ps)
     c = op.laplacian_weights(off, idx, r_ij, vol_a, 1.0 / rho_a, ph.h, True)
@@ -590,9 +612,11 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
     # symmetric. A wall without fluid couplings has no row.
     wall_a = kind_a == WALL
     wall = wall_a[:n]
-    lonely = wall & (op.assemble_diagonal(off, c, 1.0, np.zeros(n), np.ones(n, bool)) == 0.0)
+    coupling = op.assemble_diagonal(off, c, 1.0, np.zeros(n), np.ones(n, bool))  # sum_j c_ij
+    lonely = wall & (coupling == 0.0)
     # a free-surface particle with a clear outward normal gets p = 0 at the surface half a
-    # spacing beyond it (op.surface_weights); one without (a lone droplet) gets p = 0
+    # spacing beyond it (op.surface_weights); one without follows its neighbours
+    # (surface_rows), and one without neighbours (a lone droplet) gets p = 0
     gc_norm = np.sqrt((gc ** 2).sum(axis=1))
     outward = -gc / np.where(gc_norm > 0, gc_norm, 1.0)[:, None]
     w_surf = np.zeros(n)
@@ -606,7 +630,11 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
             fill = op.surface_kernel_sum(off, idx, r_ij, xa, vol_a, ph.h, wall_a, outward, free)
             depth = surface_depth(fill / ph.lattice_density, ph.surface_table)
         w_surf = op.surface_weights(off, idx, xa, c, free, outward, depth * ph.dx)
-    robin = free & (w_surf > 0) & (gc_norm * ph.h > 0.5 * FREE_SURFACE_GRADIENT)
+    # not p = 0 where w falls to 0 or the normal blurs: in a late slump's thin layer that
+    # jump swings a particle's pressure by 150 to 450 Pa in one step and drops the
+    # particles above it in free fall for that step (the fastest particle of 51 of 66
+    # steps from Mix 1's 20 s state sat beside such a swing; README, Performance)
+    w_surf, robin = surface_rows(free, w_surf, gc_norm * ph.h, coupling, ph.surface_weight_floor)
     closed = dist.count(int(free.sum())) == 0
     source = op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt)
 

@@ -57,6 +57,7 @@ def physics_from_config(cfg) -> Physics:
         rheology_from_prediction=s.rheology_from_prediction,
         keep_mix_out=cfg.walls.keep_mix_out,
         free_surface_hysteresis=s.free_surface_hysteresis,
+        surface_weight_floor=s.surface_weight_floor,
         surface_table=surface_depth_table(cfg.h_over_dx) if s.surface_offset == "kernel-sum" else (),
     )
 

@@ -16,7 +16,7 @@ from parsph import operators as op
 from parsph import preconditioner as pc
 from parsph.config import load_config
 from parsph.geometry import lattice
-from parsph.isph import time_step
+from parsph.isph import FREE_SURFACE_GRADIENT, surface_rows, time_step
 from parsph.neighbours import build_neighbours
 from parsph.simulation import physics_after_lift, physics_from_config
 from parsph.timing import PhaseTimer
@@ -290,3 +290,38 @@ def test_pockets_are_the_unknowns_with_no_path_to_a_known_pressure():
     # no Robin row: the chain 0-1-2 is a pocket too
     off, idx = lists(pairs)
     assert np.flatnonzero(ungrounded(off, idx, unknown, np.zeros(9, bool), dist)).tolist() == [0, 1, 2, 3, 4]
+
+
+def test_a_free_surface_row_fades_to_its_neighbours_instead_of_jumping_to_zero():
+    """One free-surface particle with couplings c_j to neighbours at p_j = 100 Pa: its
+    row (S + w') p = sum_j c_j p_j, S = sum_j c_j. As its surface weight w falls through
+    0, or its |grad C| h through the clarity band, p moves continuously to
+    100 / (1 + floor) with the floor; without it, p jumps to 0 (the old rule)."""
+    c = np.array([0.3, 0.5, 0.2, 1.0])
+    s_c, load = c.sum(), (c * 100.0).sum()
+    free = np.ones(1, bool)
+
+    def p_of(w, gc_h, floor):
+        wp, robin = surface_rows(free, np.array([w]), np.array([gc_h]), np.array([s_c]), floor)
+        return load / (s_c + wp[0]) if robin[0] else 0.0
+
+    clear = FREE_SURFACE_GRADIENT
+    ws, gs = np.linspace(2.0, -1.0, 3001), np.linspace(clear, 0.0, 3001)
+    for floor in (0.05, 0.2):
+        p_w = np.array([p_of(w, clear, floor) for w in ws])    # w through 0
+        p_g = np.array([p_of(1.0, g, floor) for g in gs])      # the normal blurs
+        assert p_w[0] == pytest.approx(load / (s_c + 2.0)) and p_g[0] == pytest.approx(load / (s_c + 1.0))
+        for p in (p_w, p_g):
+            assert p[-1] == pytest.approx(100.0 / (1.0 + floor))
+            # continuous: no step larger than the slope of p allows over a sweep's step
+            assert np.abs(np.diff(p)).max() < 0.1, np.abs(np.diff(p)).max()
+    # the old rule: the same sweeps end at p = 0, by a jump
+    p_old = np.array([p_of(w, clear, 0.0) for w in ws])
+    assert p_old[-1] == 0.0 and np.abs(np.diff(p_old)).max() > 50.0
+    assert p_of(1.0, 0.49 * clear, 0.0) == 0.0 and p_of(1.0, 0.51 * clear, 0.0) == pytest.approx(load / (s_c + 1.0))
+    # a particle without couplings (a lone droplet) is known, p = 0, with any floor
+    wp, robin = surface_rows(free, np.array([0.0]), np.array([0.0]), np.array([0.0]), 0.05)
+    assert not robin[0] and wp[0] == 0.0
+    # a particle off the free surface has no surface weight
+    wp, robin = surface_rows(~free, np.array([1.0]), np.array([clear]), np.array([s_c]), 0.05)
+    assert not robin[0] and wp[0] == 0.0
