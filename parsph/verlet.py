@@ -31,8 +31,12 @@ from __future__ import annotations
 
 import numpy as np
 
-#: fewest steps the lists must be expected to serve for a step to search with the skin
-MIN_STEPS = 4
+#: fewest steps the lists must be expected to serve for a step to search with the skin.
+#: In a late slump's thin layer the filter costs about a fifth of a plain search, so
+#: there 2 steps pay for the wider search; from Mix 1's 20 s state to 24 s on 2 ranks
+#: (201 steps) 25 searches against 61 with 4, the neighbour phase 4.1 to 5.0 s
+#: against 5.3 to 6.3 s (README, Performance)
+MIN_STEPS = 2
 
 
 class VerletLists:

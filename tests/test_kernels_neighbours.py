@@ -400,12 +400,12 @@ def test_kept_lists_expire_at_half_the_skin_and_at_a_periodic_face():
     assert lists.expired(crossed, _OneRank((True, False, False)))
     lists.clear()
     assert not lists.ready and lists.indices is None
-    # the skin's search only where the lists should serve MIN_STEPS = 4 steps: not before
-    # a speed is known; at 0.1 m/s half the skin (20 mm) lasts 20 steps of 10 ms, 4.1 of
-    # 49 ms, and 3.9 of 51 ms
+    # the skin's search only where the lists should serve MIN_STEPS = 2 steps: not before
+    # a speed is known; at 0.1 m/s half the skin (20 mm) lasts 20 steps of 10 ms, 2.02 of
+    # 99 ms, and 1.98 of 101 ms
     fresh = VerletLists(0.04)
     assert not fresh.worth(1e-3)
     fresh.last_speed = 0.1
-    assert fresh.worth(0.01) and fresh.worth(0.049) and not fresh.worth(0.051)
+    assert fresh.worth(0.01) and fresh.worth(0.099) and not fresh.worth(0.101)
     with pytest.raises(ValueError, match="positive"):
         VerletLists(0.0)
