@@ -23,7 +23,8 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
    (:func:`parsph.operators.surface_weights`) as far as its kernel sum puts it below a
    flat surface, from half a spacing on the top layer to 1.5 a layer down
    (:func:`surface_depth`; ``solver.surface_offset``; a particle's free-surface flag has
-   a hysteresis, ``solver.free_surface_hysteresis``); wall particles carry unknown
+   a hysteresis, ``solver.free_surface_hysteresis``; where its outward direction is lost
+   it follows its neighbours instead, :func:`surface_rows`); wall particles carry unknown
    pressures, which gives the wall its pressure. A density-invariant term
    :math:`\alpha (1 - \rho_i/\rho_0)/\Delta t^2` on the right (Asai et al. 2012) removes
    the compression that the approximate projection leaves. Distributed CG, warm-started;

@@ -1,7 +1,7 @@
 """The CG solve's machinery, on one rank, against direct references: the symmetric CSR
 matvec against masked_matvec, the two-level preconditioner against its definition
-(SPD, E = Z^T A Z), CG with it against a direct solve, the phase timer, and the time
-step's rule."""
+(SPD, E = Z^T A Z), CG with it against a direct solve, the phase timer, the time
+step's rule, and the free-surface rows' weights against the row they solve."""
 import dataclasses
 
 import numpy as np
