@@ -641,7 +641,8 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
 
     def solve(unknown, x0):
         unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])
-        diag = op.assemble_diagonal(off, c, 1.0, np.where(unknown, np.where(robin, w_surf, 0.0), 1.0), unknown)
+        # (surface_rows leaves w_surf 0 off the surface rows)
+        diag = op.assemble_diagonal(off, c, 1.0, np.where(unknown, w_surf, 1.0), unknown)
         # a surface row carries the boundary condition only: its divergence, over a
         # truncated support, is mostly the truncation (as with p = 0 on the particle)
         rhs = np.where(unknown & ~wall & ~robin, -ps["vol"] * div / dt, 0.0)
