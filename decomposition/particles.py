@@ -90,6 +90,12 @@ class ParticleSet:
         """The particles at ``index`` (integer indices or a boolean mask), copied."""
         return ParticleSet({k: v[index] for k, v in self._fields.items()})
 
+    def split(self, n: int) -> tuple["ParticleSet", "ParticleSet"]:
+        """The first ``n`` particles and the rest, as views of these arrays (no copy):
+        for a caller that builds new arrays rather than writing into these."""
+        return (ParticleSet({k: v[:n] for k, v in self._fields.items()}),
+                ParticleSet({k: v[n:] for k, v in self._fields.items()}))
+
     def empty_like(self, n: int = 0) -> "ParticleSet":
         """A set of ``n`` zeroed particles with the same fields, dtypes and shapes."""
         return ParticleSet(

@@ -314,7 +314,12 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         split = dist.count(int(keep.sum())) != dist.count(len(ps))
     idle = None
     x_seen = ps["x"]
-    if split:
+    if split and reuse:
+        # the active particles come first: views, not copies (the step writes into no
+        # array of the set it is given, so the state before the step stays as it was)
+        ps, idle = ps.split(kept.n_active)
+        idle["x"] = idle["x"] + dt * idle["v"]
+    elif split:
         idle = ps.take(np.flatnonzero(~keep))
         ps = ps.take(np.flatnonzero(keep))
         x_seen = np.concatenate([ps["x"], idle["x"]])
@@ -567,8 +572,7 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
         csr.matvec3(*system, diag_u, u_all, out)
         return out.copy()
 
-    precond = preconditioner(ph.preconditioner, dist, (off, idx, c, dt), diag, unknown_a, ps["x"], ph.dx,
-                             2.0 * ph.h, k=3)
+    precond = preconditioner(ph.preconditioner, dist, system, diag, unknown_a, ps["x"], ph.dx, 2.0 * ph.h, k=3)
     tm.lap("viscous_assembly")
     res = dist.cg(matvec, rhs[rows], subset=unknown_a, precond=precond, x0=x0[rows],
                   rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
@@ -663,8 +667,8 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
             return out.copy()
 
         # a closed domain's E is singular (the constant): Jacobi
-        precond = preconditioner("jacobi" if closed else ph.preconditioner, dist, (off, idx, c, 1.0), diag,
-                                 unknown_a, ps["x"], ph.dx, 2.0 * ph.h)
+        precond = preconditioner("jacobi" if closed else ph.preconditioner, dist, system, diag, unknown_a,
+                                 ps["x"], ph.dx, 2.0 * ph.h)
         tm.lap("pressure_assembly")
         res = dist.cg(matvec, rhs[rows], subset=unknown_a, precond=precond, x0=x0[rows],
                       rtol=ph.pressure_rtol, maxiter=ph.cg_maxiter)

@@ -22,7 +22,7 @@ Measured on the slump (23,656 mix particles, a pressure system of step 5 solved 
 1e-8): Jacobi 163 iterations, AD 38, A-DEF2 24; the viscous system 54, 22, 14.
 
 Costs: setting up builds AZ (the rows of A summed over each aggregate, about 8 per row)
-in one pass over the matrix, sums E = Z^T A Z over the ranks as a stencil over the
+in one pass over the upper half of the matrix, sums E = Z^T A Z over the ranks as a stencil over the
 cells around each aggregate (nc x 27 numbers when the cells are at least a kernel
 support wide) and factors it (:class:`CoarseFactor`, a supernodal sparse Cholesky),
 and keeps (D^{-1} AZ)^T besides AZ. Each application makes one sum over the ranks (of
@@ -80,59 +80,73 @@ def cell_keys(agg, cell_ijk):
 
 
 @njit(cache=True)
-def coarse_rows(offsets, indices, weights, scale, diag, agg, key, neighbour, reach):
-    r"""AZ as a CSR over the coarse unknowns and E = Z^T A Z as a stencil, for A of
-    :mod:`parsph.csr` given by its full neighbour lists (``offsets``, ``indices``,
-    the pair weights c_ij; a_ij = ``scale`` c_ij) and its diagonal; ``agg`` (owned +
-    ghosts) is -1 on the known rows and columns, ``key`` their cells
-    (:func:`cell_keys`). Each owned row of AZ is summed in a
-    stencil of the (2 ``reach`` + 1)^3 cell offsets around its aggregate and written
-    out as (AZ)_iJ for the aggregate J = ``neighbour[I, s]`` at the offset s; ``e[I, s]``
-    sums the rows of the owned members of I, so the ranks' E add up to the whole.
-    Returns ``(az_off, az_col, az_val), e, dropped``, with the number of couplings
-    beyond the stencil (across a periodic face), which are left out."""
+def coarse_rows(offsets, columns, values, diag, agg, key, neighbour, reach):
+    r"""AZ as a CSR over the coarse unknowns and E = Z^T A Z as a stencil, for A given
+    as the compact upper half of :func:`parsph.csr.compact` (``offsets``, ``columns``,
+    ``values``: row i's couplings a_ij to the unknowns j > i, owned or ghost, the
+    ghosts numbered after the owned rows) and its diagonal ``diag`` over the owned
+    rows; ``agg`` and ``key`` (:func:`cell_keys`) give each unknown's aggregate and its
+    cell, owned + ghosts in the compact numbering. A coupling of two owned rows adds to
+    both rows' sums, one to a ghost to the owned row's alone (the ghost's row is its
+    owner's), so that every owned row of AZ is summed whole, in a stencil of the
+    (2 ``reach`` + 1)^3 cell offsets around its aggregate, and written out as (AZ)_iJ
+    for the aggregate J = ``neighbour[I, s]`` at the offset s; ``e[I, s]`` sums the rows
+    of the owned members of I, so the ranks' E add up to the whole. The upper half holds
+    a third to a half of the full lists' pairs, in 32-bit columns, and no pair to a
+    known particle: from the full lists this took 15 to 17 ms of a late slump step on
+    one core, 8 ms (the viscous system, 23,656 rows) and 16 ms (the pressure's, 46,227)
+    from the half. Returns ``(az_off, az_col, az_val), e, dropped``, with the number of
+    couplings (counted from both rows) beyond the stencil (across a periodic face),
+    which are left out."""
     width = 2 * reach + 1
     last = width - 1
     slots = width ** 3
     n = len(offsets) - 1
-    e = np.zeros((neighbour.shape[0], slots))
     centre = (reach * width + reach) * width + reach
-    local = np.zeros(slots)
-    az_off = np.zeros(n + 1, np.int64)
-    # at most a slot each; cut to size at the end
-    az_col = np.empty(n * slots, np.int32)
-    az_val = np.empty(n * slots)
-    m = 0
+    # each row's sums by stencil slot: a row's own couplings, and the mirror of those of
+    # the rows before it
+    rows = np.zeros((n, slots))
     dropped = 0
     for i in range(n):
+        ka = key[i]
+        a0 = (ka >> 2 * _KEY_BITS) - reach
+        a1 = ((ka >> _KEY_BITS) & _KEY_MASK) - reach
+        a2 = (ka & _KEY_MASK) - reach
+        rows[i, centre] += diag[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            j = columns[k]
+            kb = key[j]
+            d0 = (kb >> 2 * _KEY_BITS) - a0
+            d1 = ((kb >> _KEY_BITS) & _KEY_MASK) - a1
+            d2 = (kb & _KEY_MASK) - a2
+            if d0 < 0 or d0 > last or d1 < 0 or d1 > last or d2 < 0 or d2 > last:
+                dropped += 2 if j < n else 1
+                continue
+            s = (d0 * width + d1) * width + d2
+            rows[i, s] -= values[k]
+            if j < n:
+                # i sits at the opposite offset from j's aggregate
+                rows[j, slots - 1 - s] -= values[k]
+    e = np.zeros((neighbour.shape[0], slots))
+    az_off = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        count = 0
+        for s in range(slots):
+            count += rows[i, s] != 0.0
+        az_off[i + 1] = az_off[i] + count
+    az_col = np.empty(az_off[n], np.int32)
+    az_val = np.empty(az_off[n])
+    m = 0
+    for i in range(n):
         a = agg[i]
-        if a >= 0:
-            ka = key[i]
-            a0 = (ka >> 2 * _KEY_BITS) - reach
-            a1 = ((ka >> _KEY_BITS) & _KEY_MASK) - reach
-            a2 = (ka & _KEY_MASK) - reach
-            local[centre] = diag[i]
-            for k in range(offsets[i], offsets[i + 1]):
-                kb = key[indices[k]]
-                if kb < 0:
-                    continue
-                d0 = (kb >> 2 * _KEY_BITS) - a0
-                d1 = ((kb >> _KEY_BITS) & _KEY_MASK) - a1
-                d2 = (kb & _KEY_MASK) - a2
-                if d0 < 0 or d0 > last or d1 < 0 or d1 > last or d2 < 0 or d2 > last:
-                    dropped += 1
-                    continue
-                local[(d0 * width + d1) * width + d2] -= scale * weights[k]
-            for s in range(slots):
-                v = local[s]
-                if v != 0.0:
-                    az_col[m] = neighbour[a, s]
-                    az_val[m] = v
-                    m += 1
-                    e[a, s] += v
-                    local[s] = 0.0
-        az_off[i + 1] = m
-    return (az_off, az_col[:m].copy(), az_val[:m].copy()), e, dropped
+        for s in range(slots):
+            v = rows[i, s]
+            if v != 0.0:
+                az_col[m] = neighbour[a, s]
+                az_val[m] = v
+                m += 1
+                e[a, s] += v
+    return (az_off, az_col, az_val), e, dropped
 
 
 @njit(cache=True)
@@ -352,16 +366,16 @@ class CoarseFactor:
         return np.array(b).reshape(rhs.shape)
 
 
-def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
-    """The inverse preconditioner for :func:`decomposition.cg.cg` of the system of
-    :mod:`parsph.csr` given by its full neighbour lists and pair weights,
-    ``lists = (offsets, indices, c, scale)`` (a_ij = scale c_ij), the diagonal
-    ``diag`` of the owned rows and the unknowns ``unknown_a`` (owned + ghosts): an array
-    (Jacobi) or a :class:`TwoLevel` (module docstring), for vectors that hold the owned
-    unknowns alone (:func:`parsph.csr.numbering`). ``x`` are the owned positions,
-    ``reach_m`` the longest coupling (the kernel support), ``k`` the trailing size of the
-    unknown vectors (None: 1-D). Not for a singular system (a closed domain, whose
-    pressure is fixed only up to a constant): E is singular too."""
+def preconditioner(kind, dist, system, diag, unknown_a, x, dx, reach_m, k=None):
+    """The inverse preconditioner for :func:`decomposition.cg.cg` of the system given
+    as its compact upper half (:func:`parsph.csr.compact`: ``system = (offsets,
+    columns, values)``), its diagonal ``diag`` over the owned particles and the
+    unknowns ``unknown_a`` (owned + ghosts, the numbering of the compact columns): an
+    array (Jacobi) or a :class:`TwoLevel` (module docstring), for vectors that hold the
+    owned unknowns alone. ``x`` are the owned positions, ``reach_m`` the longest
+    coupling (the kernel support), ``k`` the trailing size of the unknown vectors (None:
+    1-D). Not for a singular system (a closed domain, whose pressure is fixed only up to
+    a constant): E is singular too."""
     n = len(diag)
     unknown = unknown_a[:n]
     rows = np.flatnonzero(unknown)
@@ -376,15 +390,14 @@ def preconditioner(kind, dist, lists, diag, unknown_a, x, dx, reach_m, k=None):
     if nc == 0:
         return jacobi
     agg_a = np.concatenate([agg, dist.refresh(agg)]) if dist.halo is not None else agg
+    # the unknowns in the compact numbering: owned, then ghosts, each in order
+    agg_c = agg_a[unknown_a]
     # a neighbour within reach_m lies at most this many cells away along each axis
     reach = int(np.ceil(reach_m / cell * (1 + 1e-9)))
     neighbour = neighbour_table(cell_ijk, number, shape, reach)
-    az, e, dropped = coarse_rows(*lists, diag, agg_a, cell_keys(agg_a, cell_ijk), neighbour, reach)
+    az, e, dropped = coarse_rows(*system, diag[rows], agg_c, cell_keys(agg_c, cell_ijk), neighbour, reach)
     coarse = CoarseFactor(coarse_operator(dist.sum(e.ravel()).reshape(e.shape), neighbour))
     deflate = dist.count(dropped) == 0
-    # the known rows of AZ are empty: its rows of the unknowns alone
-    az_off, az_col, az_val = az
-    az = (np.concatenate(([0], az_off[rows + 1])), az_col, az_val)
     return TwoLevel(dist, dinv, agg[rows], nc, coarse, az, scaled_transpose(*az, dinv, nc), deflate)
 
 

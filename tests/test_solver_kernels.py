@@ -93,7 +93,8 @@ def test_two_level_preconditioner_against_its_definition(system):
     unknown = unknown_a[:n]
     diag_o = op.assemble_diagonal(off_o, c_o, 1.0, np.where(unknown, 1e-9, 1.0), unknown)
     dist = one_rank(xo)
-    m = pc.preconditioner("two-level", dist, (off_o, idx_o, c_o, 1.0), diag_o, unknown, xo, DX, 2 * H)
+    sys_ = csr.compact(off_o, idx_o, c_o, 1.0, csr.numbering(unknown, n))
+    m = pc.preconditioner("two-level", dist, sys_, diag_o, unknown, xo, DX, 2 * H)
     assert m.deflate
     agg, cell_ijk, number, shape, cell = pc.aggregates(xo, unknown, dist, DX)
     nc = len(cell_ijk)
@@ -103,15 +104,17 @@ def test_two_level_preconditioner_against_its_definition(system):
     z[np.flatnonzero(unknown), agg[unknown]] = 1.0
     reach = int(np.ceil(2 * H / cell * (1 + 1e-9)))
     neighbour = pc.neighbour_table(cell_ijk, number, shape, reach)
-    (az_off, az_col, az_val), e, dropped = pc.coarse_rows(off_o, idx_o, c_o, 1.0, diag_o, agg,
-                                                          pc.cell_keys(agg, cell_ijk),
+    # from the upper half: the unknowns' rows, each summed whole
+    agg_u = agg[unknown]
+    (az_off, az_col, az_val), e, dropped = pc.coarse_rows(*sys_, diag_o[unknown], agg_u,
+                                                          pc.cell_keys(agg_u, cell_ijk),
                                                           neighbour, reach)
     e = pc.coarse_operator(e, neighbour).toarray()
     assert dropped == 0
     assert np.allclose(e, z.T @ a @ z, rtol=1e-12, atol=1e-12 * np.abs(e).max())
-    az_dense = np.zeros((n, nc))
-    np.add.at(az_dense, (np.repeat(np.arange(n), np.diff(az_off)), az_col), az_val)
-    assert np.allclose(az_dense, a @ z, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+    az_dense = np.zeros((int(unknown.sum()), nc))
+    np.add.at(az_dense, (np.repeat(np.arange(len(az_off) - 1), np.diff(az_off)), az_col), az_val)
+    assert np.allclose(az_dense, (a @ z)[unknown], rtol=1e-12, atol=1e-12 * np.abs(a).max())
     # the preconditioner acts on the unknowns alone (a known row has no couplings)
     a, z, xo = a[np.ix_(unknown, unknown)], z[unknown], xo[unknown]
     nu = int(unknown.sum())
@@ -185,7 +188,7 @@ def test_cg_two_level_against_direct_solve(system):
 
     dist = one_rank(xo)
     runs = {kind: cg(MPI.COMM_WORLD, matvec, b[unknown], rtol=1e-12, maxiter=2000,
-                     precond=pc.preconditioner(kind, dist, (off_o, idx_o, c_o, 1.0), diag_o, unknown, xo, DX, 2 * H))
+                     precond=pc.preconditioner(kind, dist, sys_, diag_o, unknown, xo, DX, 2 * H))
             for kind in pc.PRECONDITIONERS}
     for kind, res in runs.items():
         assert res.converged, kind
@@ -325,3 +328,28 @@ def test_a_free_surface_row_fades_to_its_neighbours_instead_of_jumping_to_zero()
     # a particle off the free surface has no surface weight
     wp, robin = surface_rows(~free, np.array([1.0]), np.array([clear]), np.array([s_c]), 0.05)
     assert not robin[0] and wp[0] == 0.0
+
+
+def test_a_step_leaves_the_set_it_is_given_as_it_was():
+    """The run keeps the state before a step as a shallow copy of the set (to fall back
+    on if the step fails its checks), so a step must write into none of the set's
+    arrays: with the neighbour lists kept over steps it works on views of the active
+    particles (a slump on one rank, 4 steps, the idle walls split off by the lists at
+    least once), and every array of every set it was given is as it was."""
+    from parsph.isph import step, time_step
+    from parsph.simulation import fresh_state, physics_from_config
+    from parsph.verlet import VerletLists
+    from parsph.config import load_config
+    cfg = load_config("slump-mix1", ["spacing_m=0.0185"])
+    ph = physics_from_config(cfg)
+    state = fresh_state(cfg, MPI.COMM_SELF, ph)
+    lists = VerletLists(cfg.solver.neighbour_skin * cfg.spacing_m)
+    ps, dist, split_views = state.ps, state.dist, 0
+    for _ in range(4):
+        kept = {name: ps[name].copy() for name in ps}
+        split_views += int(lists.ready and lists.n_active < len(ps))
+        new, _ = step(ps, dist, ph, time_step(ps, dist, ph, 1.0), None, lists)
+        for name, values in kept.items():
+            assert np.array_equal(ps[name], values, equal_nan=True), name
+        ps = new
+    assert split_views > 0
