@@ -572,7 +572,8 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
         csr.matvec3(*system, diag_u, u_all, out)
         return out.copy()
 
-    precond = preconditioner(ph.preconditioner, dist, system, diag, unknown_a, ps["x"], ph.dx, 2.0 * ph.h, k=3)
+    precond = preconditioner(ph.preconditioner, dist, system, diag, unknown_a, ps["x"], ph.dx, 2.0 * ph.h,
+                             k=3)
     tm.lap("viscous_assembly")
     res = dist.cg(matvec, rhs[rows], subset=unknown_a, precond=precond, x0=x0[rows],
                   rtol=ph.viscous_rtol, maxiter=ph.cg_maxiter)
