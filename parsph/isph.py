@@ -307,22 +307,21 @@ def step(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     reuse = kept is not None and kept.ready
     if reuse:
         # the order the last step returned: the active particles first
-        keep = np.arange(len(ps)) < kept.n_active
         split = kept.n_active < len(ps)
     else:
         keep = active_particles(ps, dist, 2.0 * ph.h + (0.0 if kept is None else kept.skin_m))
         split = dist.count(int(keep.sum())) != dist.count(len(ps))
     idle = None
     x_seen = ps["x"]
-    if split and reuse:
-        # the active particles come first: views, not copies (the step writes into no
-        # array of the set it is given, so the state before the step stays as it was)
-        ps, idle = ps.split(kept.n_active)
-        idle["x"] = idle["x"] + dt * idle["v"]
-    elif split:
-        idle = ps.take(np.flatnonzero(~keep))
-        ps = ps.take(np.flatnonzero(keep))
-        x_seen = np.concatenate([ps["x"], idle["x"]])
+    if split:
+        if reuse:
+            # views, not copies: the step writes into no array of the set it is given,
+            # so the state before the step stays as it was
+            ps, idle = ps.split(kept.n_active)
+        else:
+            idle = ps.take(np.flatnonzero(~keep))
+            ps = ps.take(np.flatnonzero(keep))
+            x_seen = np.concatenate([ps["x"], idle["x"]])
         idle["x"] = idle["x"] + dt * idle["v"]
     ps, report = _step_active(ps, dist, ph, dt, tm, kept, x_seen)
     if lists is not None:

@@ -24,8 +24,8 @@ Measured on the slump (23,656 mix particles, a pressure system of step 5 solved 
 Costs: setting up builds AZ (the rows of A summed over each aggregate, about 8 per row)
 in one pass over the upper half of the matrix, sums E = Z^T A Z over the ranks as a
 stencil over the cells around each aggregate (nc x 27 numbers when the cells are at
-least a kernel support wide) and factors it (:class:`CoarseFactor`, a supernodal sparse Cholesky),
-and keeps (D^{-1} AZ)^T besides AZ. Each application makes one sum over the ranks (of
+least a kernel support wide) and factors it (:class:`CoarseFactor`, a supernodal
+sparse Cholesky), and keeps (D^{-1} AZ)^T besides AZ. Each application makes one sum over the ranks (of
 Z^T r, (AZ)^T D^{-1} r and the two inner products CG needs, so it costs no
 reduction of its own), one pass over (D^{-1} AZ)^T and two sparse triangular solves,
 about half a matvec in all. Every rank makes the factorisation and the triangular solves
