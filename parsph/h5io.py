@@ -17,7 +17,7 @@ import h5py
 import numpy as np
 from mpi4py import MPI
 
-from decomposition.blocks import block_bounds, exscan_offset, to_key_blocks
+from decomposition.blocks import block_bounds, exscan_offset, to_dense_block
 
 from . import __version__
 
@@ -61,17 +61,18 @@ def write_by_id(group: h5py.Group, fields: dict[str, tuple[np.ndarray, str]], id
     """Write per-particle arrays so that row k holds the particle with global id k.
 
     ``fields`` maps a dataset name to (this rank's array, unit). The rows are first
-    sent to the rank that owns their block of ids (one Alltoallv), which then writes one
+    sent to the rank that owns their block of ids (:func:`decomposition.blocks.to_dense_block`),
+    which then writes one
     contiguous hyperslab per dataset: the file does not depend on the rank count.
     Collective. The ids over all ranks must be exactly ``0 .. n_total - 1``.
     """
     arrays = {k: a for k, (a, _) in fields.items()}
-    blocks, keys = to_key_blocks(comm, arrays, ids, n_total)
-    lo, hi = block_bounds(n_total, comm.size, comm.rank)
-    dense = len(keys) == hi - lo and np.array_equal(keys, np.arange(lo, hi))
-    if not comm.allreduce(bool(dense), op=MPI.LAND):
+    try:
+        blocks = to_dense_block(comm, arrays, ids, n_total)
+    except ValueError:
         raise ValueError(f"particle ids are not exactly 0..{n_total - 1}: cannot lay the "
-                         f"file out by id")
+                         f"file out by id") from None
+    lo, _ = block_bounds(n_total, comm.size, comm.rank)
     for name, (a, unit) in fields.items():
         d = create(group, name, (n_total,) + a.shape[1:], a.dtype, unit)
         write_rows(d, lo, blocks[name])

@@ -35,6 +35,12 @@ def test_halo_matches_brute_force(nprocs, spec, scenario, width):
     assert f"OK halo seed=5 box={spec} scenario={scenario} w={width} ranks={nprocs}" in out
 
 
+@pytest.mark.parametrize("nprocs", RANKS)
+def test_dense_block_puts_each_row_at_its_key(nprocs):
+    out = run_mpi("check_dense_block.py", nprocs, 4, timeout=120)
+    assert f"OK dense block ranks={nprocs}" in out
+
+
 @pytest.mark.parametrize("spec,scenario", [("nnn", "random"), ("pnp", "random"), ("nnn", "all-on-one")])
 def test_cg_same_on_every_rank_count(tmp_path, spec, scenario):
     results = {}
