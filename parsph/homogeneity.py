@@ -38,9 +38,9 @@ def zone_of(coordinate: np.ndarray, edges: np.ndarray) -> np.ndarray:
 def uniformity(observed: np.ndarray, share: np.ndarray) -> dict:
     """The statistics of the module docstring for counts ``observed`` (K zones) against
     the zones' shares ``share`` of the mix (normalised here)."""
-    # here, not at the module's top: scipy.stats costs about 40 MB a rank to import, and
-    # the slump cases import this module for their column heights
-    from scipy import stats
+    # scipy.special's chi-square survival function is what scipy.stats.chi2.sf calls;
+    # scipy.stats would cost about 35 MB more a rank to import
+    from scipy.special import chdtrc
 
     o = np.asarray(observed, dtype=float)
     w = np.asarray(share, dtype=float)
@@ -66,7 +66,7 @@ def uniformity(observed: np.ndarray, share: np.ndarray) -> dict:
         "segregation_index_sampling": float(np.sqrt((k - 1) / n)),
         "chi2": chi2,
         "chi2_dof": dof,
-        "chi2_p_value": float(stats.chi2.sf(chi2, dof)) if dof > 0 else float("nan"),
+        "chi2_p_value": float(chdtrc(dof, chi2)) if dof > 0 else float("nan"),
     }
 
 

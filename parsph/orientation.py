@@ -253,7 +253,7 @@ def isotropy_chi_square(theta, phi, n_theta: int = 6, n_phi: int = 12,
     ValueError
         When a bin expects fewer than 5 fibres (the chi-square law would not hold).
     """
-    from scipy import stats
+    from scipy.special import chdtrc   # scipy.stats.chi2.sf, without importing scipy.stats
 
     pdf = orientation_pdf(theta, phi, n_theta, n_phi, equal_solid_angle)
     n = int(pdf.counts.sum())
@@ -262,7 +262,7 @@ def isotropy_chi_square(theta, phi, n_theta: int = 6, n_phi: int = 12,
         raise ValueError(f"a bin expects {expected.min():.2f} < 5 fibres: use fewer bins or more fibres")
     chi2 = float(np.sum((pdf.counts - expected) ** 2 / expected))
     dof = pdf.counts.size - 1
-    return chi2, dof, float(stats.chi2.sf(chi2, dof))
+    return chi2, dof, float(chdtrc(dof, chi2))
 
 
 def orientation_tensor(p) -> np.ndarray:

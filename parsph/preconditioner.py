@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse
-import scipy.sparse.linalg
 from cvxopt import cholmod as _cholmod
 from cvxopt import matrix as _cvx_matrix
 from cvxopt import spmatrix as _cvx_spmatrix
@@ -352,10 +351,12 @@ class CoarseFactor:
         try:
             _cholmod.numeric(a, self.factor)
         except ArithmeticError:
+            # imported here: scipy.sparse.linalg costs about 10 MB a rank, for a fallback
+            from scipy.sparse.linalg import splu
             self.factor = None
             # no pivoting, a symmetric fill-reducing order
-            self.lu = scipy.sparse.linalg.splu(e.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                               options={"SymmetricMode": True})
+            self.lu = splu(e.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
 
     def solve(self, rhs):
         """E^{-1} rhs for ``rhs`` of shape (nc,) or (nc, k)."""

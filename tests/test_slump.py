@@ -1,4 +1,4 @@
-"""The slump's metrics on one rank, on its own particles (no steps)."""
+"""The slump's metrics on one rank, on its own particles (no steps), and what a short run imports."""
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -207,3 +207,21 @@ def test_huppert_radius_solves_the_lubrication_equation():
     assert HUPPERT_CONSTANT == pytest.approx(0.894, abs=5e-4)
     assert viscous_spread_time(R, eta, rho, omega, g) == pytest.approx(t, rel=1e-12)
     assert viscous_spread_time(0.25, 42.1, 2504.57) == pytest.approx(1.158, abs=1e-3)
+
+
+def test_a_run_leaves_the_heavy_scipy_modules_unimported(tmp_path):
+    """A slump run to its metrics (fibre rings, orientation, chi-square p values) in a
+    fresh interpreter imports neither scipy.stats nor scipy.sparse.linalg: each rank
+    would hold about 35 and 10 MB more for them (README, Performance)."""
+    import sys
+
+    from mpirun import run_command
+
+    code = ("import sys\nfrom parsph.config import load_config\nfrom parsph.simulation import run\n"
+            "s = run(load_config('slump-mix1', ['spacing_m=0.02', 'solver.max_steps=2', "
+            f"'output.quiet=true']), r'{tmp_path}')\n"
+            "assert 'chi2_p_value' in s['fibre_rings'], s['fibre_rings']\n"
+            "print('loaded', [m for m in ('scipy.stats', 'scipy.sparse.linalg') if m in sys.modules])\n")
+    r = run_command([sys.executable, "-c", code], timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "loaded []" in r.stdout, r.stdout
