@@ -39,7 +39,7 @@ def uniformity(observed: np.ndarray, share: np.ndarray) -> dict:
     """The statistics of the module docstring for counts ``observed`` (K zones) against
     the zones' shares ``share`` of the mix (normalised here)."""
     # scipy.special's chi-square survival function is what scipy.stats.chi2.sf calls;
-    # scipy.stats would cost about 35 MB more a rank to import
+    # importing scipy.stats raised a slump's peak memory by about 20 MB a rank
     from scipy.special import chdtrc
 
     o = np.asarray(observed, dtype=float)

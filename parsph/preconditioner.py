@@ -38,7 +38,6 @@ this size: those are a quarter of E on two ranks (README, performance).
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse
 from cvxopt import cholmod as _cholmod
 from cvxopt import matrix as _cvx_matrix
 from cvxopt import spmatrix as _cvx_spmatrix
@@ -323,15 +322,15 @@ def _stencil_columns(stencil, neighbour):
 
 
 def coarse_operator(stencil, neighbour):
-    """E as a scipy CSC matrix from its stencil (:func:`coarse_rows`): e[a, s] is the
-    entry of row a in the column of the aggregate at slot s, neighbour[a, s]."""
-    indptr, indices, data = _stencil_columns(stencil, neighbour)
-    nc = len(stencil)
-    return scipy.sparse.csc_matrix((data, indices, indptr), shape=(nc, nc))
+    """E in compressed sparse columns ``(indptr, indices, data)`` from its stencil
+    (:func:`coarse_rows`): e[a, s] is the entry of row a in the column of the aggregate
+    at slot s, neighbour[a, s]. E is symmetric, so these are its compressed rows too."""
+    return _stencil_columns(stencil, neighbour)
 
 
 class CoarseFactor:
-    r"""E^{-1} of an SPD coarse matrix E (scipy sparse), factored once and applied in
+    r"""E^{-1} of an SPD coarse matrix E (compressed sparse columns ``(indptr,
+    indices, data)``, both triangles), factored once and applied in
     every CG iteration: :math:`E = P^T L L^T P` by CHOLMOD's supernodal Cholesky (Chen,
     Davis, Hager & Rajamanickam 2008, ACM TOMS 35:22; through cvxopt) on E's lower
     triangle, in CHOLMOD's own fill-reducing order. On the slump's coarse matrices (nc
@@ -340,22 +339,26 @@ class CoarseFactor:
     entries (zeros padded into dense supernodes), worked on as dense blocks. Should E
     not be positive definite in floating point (CHOLMOD meets a non-positive pivot), it
     falls back to SuperLU's LU without pivoting, as before. Every rank holds the same E,
-    so every rank's factor is the same."""
+    so every rank's factor is the same. (scipy.sparse and scipy.sparse.linalg are
+    imported for that fallback alone: 0.2 s of every rank's start.)"""
 
     def __init__(self, e):
-        self.n = e.shape[0]
-        low = scipy.sparse.tril(e, format="coo")
-        a = _cvx_spmatrix(low.data, low.row.astype(np.int64), low.col.astype(np.int64), (self.n, self.n))
+        indptr, indices, data = (np.asarray(a) for a in e)
+        self.n = n = len(indptr) - 1
+        col = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+        low = indices >= col
+        a = _cvx_spmatrix(data[low], indices[low].astype(np.int64), col[low], (n, n))
         self.lu = None
         self.factor = _cholmod.symbolic(a, uplo="L")
         try:
             _cholmod.numeric(a, self.factor)
         except ArithmeticError:
-            # imported here: scipy.sparse.linalg costs about 10 MB a rank, for a fallback
+            import scipy.sparse
             from scipy.sparse.linalg import splu
             self.factor = None
             # no pivoting, a symmetric fill-reducing order
-            self.lu = splu(e.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+            self.lu = splu(scipy.sparse.csc_matrix((data, indices, indptr), shape=(n, n)),
+                           permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options={"SymmetricMode": True})
 
     def solve(self, rhs):

@@ -211,8 +211,9 @@ def test_huppert_radius_solves_the_lubrication_equation():
 
 def test_a_run_leaves_the_heavy_scipy_modules_unimported(tmp_path):
     """A slump run to its metrics (fibre rings, orientation, chi-square p values) in a
-    fresh interpreter imports neither scipy.stats nor scipy.sparse.linalg: each rank
-    would hold about 35 and 10 MB more for them (README, Performance)."""
+    fresh interpreter imports neither scipy.stats nor scipy.sparse: with them a slump's
+    peak memory was 24 MB a rank higher, and every rank's start 0.2 s longer (README,
+    Performance)."""
     import sys
 
     from mpirun import run_command
@@ -221,7 +222,7 @@ def test_a_run_leaves_the_heavy_scipy_modules_unimported(tmp_path):
             "s = run(load_config('slump-mix1', ['spacing_m=0.02', 'solver.max_steps=2', "
             f"'output.quiet=true']), r'{tmp_path}')\n"
             "assert 'chi2_p_value' in s['fibre_rings'], s['fibre_rings']\n"
-            "print('loaded', [m for m in ('scipy.stats', 'scipy.sparse.linalg') if m in sys.modules])\n")
+            "print('loaded', [m for m in ('scipy.stats', 'scipy.sparse') if m in sys.modules])\n")
     r = run_command([sys.executable, "-c", code], timeout=300)
     assert r.returncode == 0, r.stderr
     assert "loaded []" in r.stdout, r.stdout

@@ -109,7 +109,8 @@ def test_two_level_preconditioner_against_its_definition(system):
     (az_off, az_col, az_val), e, dropped = pc.coarse_rows(*sys_, diag_o[unknown], agg_u,
                                                           pc.cell_keys(agg_u, cell_ijk),
                                                           neighbour, reach)
-    e = pc.coarse_operator(e, neighbour).toarray()
+    indptr, indices, data = pc.coarse_operator(e, neighbour)
+    e = scipy.sparse.csc_matrix((data, indices, indptr), shape=(nc, nc)).toarray()
     assert dropped == 0
     assert np.allclose(e, z.T @ a @ z, rtol=1e-12, atol=1e-12 * np.abs(e).max())
     az_dense = np.zeros((int(unknown.sum()), nc))
@@ -154,7 +155,7 @@ def test_coarse_factor_against_a_dense_solve(definite):
     e = scipy.sparse.csc_matrix(e)
     ev = np.linalg.eigvalsh(e.toarray())
     assert (ev.min() > 0) == definite
-    f = pc.CoarseFactor(e)
+    f = pc.CoarseFactor((e.indptr, e.indices, e.data))
     assert (f.lu is None) == definite
     for shape in [(n,), (n, 3)]:
         rhs = rng.normal(size=shape)
