@@ -61,9 +61,9 @@ def write_by_id(group: h5py.Group, fields: dict[str, tuple[np.ndarray, str]], id
     """Write per-particle arrays so that row k holds the particle with global id k.
 
     ``fields`` maps a dataset name to (this rank's array, unit). The rows are first
-    sent to the rank that owns their block of ids (:func:`decomposition.blocks.to_dense_block`),
-    which then writes one
-    contiguous hyperslab per dataset: the file does not depend on the rank count.
+    sent to the rank that owns their block of ids
+    (:func:`decomposition.blocks.to_dense_block`), which then writes one contiguous
+    hyperslab per dataset: the file does not depend on the rank count.
     Collective. The ids over all ranks must be exactly ``0 .. n_total - 1``.
     """
     arrays = {k: a for k, (a, _) in fields.items()}

@@ -77,6 +77,18 @@ if timed:
             runs = sum(1 for r in timed if (r["label"], r["particles"], r["ranks"]) == (label, n, ranks))
             print(f"strong-scaling efficiency {label} 1 -> {ranks} ranks: {100 * e:.0f}% "
                   f"(best of {runs} run(s): {best[label, n, 1]:.3f} and {t:.3f} s/step)")
+    # each run on more ranks against the 1-rank run of the same case just before it in the
+    # file (scripts/bench runs them in turn): the pair saw the same machine
+    pairs = {}
+    for before, r in zip(timed, timed[1:]):
+        same = (before["label"], before["particles"]) == (r["label"], r["particles"])
+        if same and before["ranks"] == 1 and r["ranks"] > 1:
+            e = before["wall_per_step_s"] / (r["ranks"] * r["wall_per_step_s"])
+            pairs.setdefault((r["label"], r["ranks"]), []).append(e)
+    for (label, ranks), es in pairs.items():
+        es = 100 * np.array(es)
+        print(f"strong-scaling efficiency {label} 1 -> {ranks} ranks, run by run: median "
+              f"{np.median(es):.0f}% over {len(es)} pair(s) ({', '.join(f'{e:.0f}' for e in es)}%)")
 cold = [r for r in slump if r["label"] == "compile-cold"]
 warm = [r for r in slump if r["label"] == "compile-warm"]
 if cold and warm:
