@@ -464,7 +464,10 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     vs_a = np.concatenate([v_star, dist.refresh(v_star)])
     # walls enter the pressure equation through their own rows (see _pressure), not
     # through the fluid's divergence
-    div = op.divergence(off, idx, r_ij, xa, vs_a, vol_a, h, kind_a != WALL)
+    # the pressure equation's pair sums in one pass: its weights and their row sums, and
+    # the divergence of the fluid's rows, the Neumann source of the walls' (see _pressure)
+    sums = op.pressure_sums(off, idx, r_ij, xa, vs_a, vol_a, rho_a, h, kind_a == WALL, dt)
+    div = sums[2]
     if ph.density_relaxation > 0:
         # density-invariant term (Asai et al. 2012): the compression the approximate
         # projection leaves behind is pushed back out over the following steps. The
@@ -474,7 +477,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         rho_k = vsum / ph.lattice_density
         full = ~wall & ~free & (divr > FULL_SUPPORT)
         div = div + np.where(full, ph.density_relaxation * (1.0 - rho_k) / dt, 0.0)
-    p, pre = _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm)
+    p, pre = _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, sums, div, free, gc, tm)
     ps["p"] = p
     ps["free_surface"] = free.astype(np.int8)
 
@@ -553,14 +556,15 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
     n = len(ps)
     unknown_a = kind_a != WALL
     # no-slip walls by Morris's extrapolation; a slip wall (beta = -1) drops out
-    c = op.viscous_weights(off, idx, r_ij, xa, vol_a, eta_a, ph.h, ph.laplacian_factor, ~unknown_a, normal_a,
-                           depth_a, ph.dx, beta_a)
-    unknown = unknown_a[:n]
     mass = ps["m"]
-    diag = op.assemble_diagonal(off, c, dt, mass, unknown)
+    # the weights, the diagonal and the known walls' part of the right-hand side in one
+    # pass over the pairs
+    c, diag, known = op.viscous_sums(off, idx, r_ij, xa, vol_a, eta_a, ph.h, ph.laplacian_factor, ~unknown_a,
+                                     normal_a, depth_a, ph.dx, beta_a, dt, mass, v_a)
+    unknown = unknown_a[:n]
     rhs = mass[:, None] * ps["v"]
     rhs[unknown] += dt * mass[unknown, None] * accel[unknown]
-    rhs += op.known_coupling(off, idx, c, dt, unknown_a, v_a)
+    rhs += known
     # the solve holds the unknowns alone; a known row keeps its velocity
     rows = np.flatnonzero(unknown)
     system = csr.compact(off, idx, c, dt, csr.numbering(unknown_a, n))
@@ -606,9 +610,12 @@ def surface_rows(free, w, gc_h, coupling, floor):
     return w, free & (w > 0)
 
 
-def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, div, free, gc, tm):
+def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, sums, div, free, gc, tm):
+    """The pressure Poisson equation (module docstring, phase 4) and its solve, from the
+    pair sums of :func:`parsph.operators.pressure_sums` (``sums``) and the divergence
+    ``div`` of the predicted velocity (with the density-invariant term)."""
     n = len(ps)
-    c = op.laplacian_weights(off, idx, r_ij, vol_a, 1.0 / rho_a, ph.h, True)
+    c, coupling, _, source = sums
     # Walls are not a conductor: with wall-wall couplings the pressure flux of the fluid
     # would leak through the wall and exit at the free surface beside it (the base
     # pressure then falls by the share of wall in the cross-section). A wall row couples
@@ -617,7 +624,6 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
     # symmetric. A wall without fluid couplings has no row.
     wall_a = kind_a == WALL
     wall = wall_a[:n]
-    coupling = op.assemble_diagonal(off, c, 1.0, np.zeros(n), np.ones(n, bool))  # sum_j c_ij
     lonely = wall & (coupling == 0.0)
     # a free-surface particle with a clear outward normal gets p = 0 at the surface half a
     # spacing beyond it (op.surface_weights); one without follows its neighbours
@@ -641,7 +647,6 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, rho_a, kind_a, vs_a, 
     # steps from Mix 1's 20 s state sat beside such a swing; README, Performance)
     w_surf, robin = surface_rows(free, w_surf, gc_norm * ph.h, coupling, ph.surface_weight_floor)
     closed = dist.count(int(free.sum())) == 0
-    source = op.wall_pressure_source(off, idx, xa, vs_a, rho_a, c, wall_a, dt)
 
     def solve(unknown, x0):
         unknown_a = np.concatenate([unknown, dist.refresh(unknown.astype(np.int8)).astype(bool)])

@@ -440,6 +440,94 @@ def wall_pressure_source(offsets, indices, x, v, rho, weights, is_wall, dt):
 
 
 @njit(cache=True)
+def pressure_sums(offsets, indices, dist, x, v, vol, rho, h, is_wall, dt):
+    r"""What the pressure equation sums over the pairs, in one pass (the second to fourth
+    reading of each pair's neighbour and distance spared): the weights c_ij of
+    :func:`laplacian_weights` with coef = 1/rho (harmonic), their row sums
+    :math:`\sum_j c_{ij}`, the divergence of ``v`` of :func:`divergence` over the
+    neighbours that are not walls, on the rows that are not walls (0 on wall rows), and
+    :func:`wall_pressure_source` on the wall rows (0 elsewhere); each equal bit for bit
+    to what those functions (and :func:`assemble_diagonal` with scale 1 and base 0) give.
+
+    Returns ``(c, coupling, div, source)``, shapes (pairs,), (n,), (n,), (n,)."""
+    n = len(offsets) - 1
+    c = np.empty(len(indices))
+    coupling = np.empty(n)
+    div = np.zeros(n)
+    source = np.zeros(n)
+    for i in range(n):
+        wall_i = is_wall[i]
+        ci = 1.0 / rho[i]
+        sum_c = 0.0
+        acc = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            w = _laplacian_pair(dist[k], vol[i], vol[j], ci, 1.0 / rho[j], h, True)
+            c[k] = w
+            sum_c += w
+            if is_wall[j]:
+                continue
+            if wall_i:
+                acc += w * rho[j] * ((v[j, 0] - v[i, 0]) * (x[i, 0] - x[j, 0])
+                                     + (v[j, 1] - v[i, 1]) * (x[i, 1] - x[j, 1])
+                                     + (v[j, 2] - v[i, 2]) * (x[i, 2] - x[j, 2]))
+            else:
+                d0, d1, d2 = difference(x, i, j)
+                f = vol[j] * f_wendland(dist[k], h)
+                acc += f * ((v[j, 0] - v[i, 0]) * d0 + (v[j, 1] - v[i, 1]) * d1 + (v[j, 2] - v[i, 2]) * d2)
+        coupling[i] = sum_c
+        if wall_i:
+            source[i] = acc / dt
+        else:
+            div[i] = acc
+    return c, coupling, div, source
+
+
+@njit(cache=True)
+def viscous_sums(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal, depth, dx, beta_max,
+                 dt, mass, v):
+    r"""What the viscous system sums over the pairs, in one pass: the weights c_ij of
+    :func:`viscous_weights`, the diagonal :math:`m_i + \Delta t \sum_j c_{ij}` of the
+    rows that are not walls (:func:`assemble_diagonal`; ``mass`` on wall rows, which are
+    known) and :math:`\Delta t \sum_{j wall} c_{ij} v_j`, what the known wall velocities
+    add to those rows' right-hand side (:func:`known_coupling`; 0 on wall rows); each
+    equal bit for bit to what those functions give.
+
+    Returns ``(c, diag, known)``, shapes (pairs,), (n,), (n, 3)."""
+    n = len(offsets) - 1
+    c = np.empty(len(indices))
+    diag = np.empty(n)
+    known = np.zeros((n, 3))
+    for i in range(n):
+        if is_wall[i]:
+            c[offsets[i]:offsets[i + 1]] = 0.0
+            diag[i] = mass[i]
+            continue
+        acc = 0.0
+        k0 = 0.0
+        k1 = 0.0
+        k2 = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            if is_wall[j]:
+                beta = no_slip_beta(x, i, j, normal, depth, dx, beta_max[j])
+                w = factor * (1.0 + beta) * _laplacian_pair(dist[k], vol[i], vol[j], eta[i], eta[i], h, True)
+                s = dt * w
+                k0 += s * v[j, 0]
+                k1 += s * v[j, 1]
+                k2 += s * v[j, 2]
+            else:
+                w = factor * _laplacian_pair(dist[k], vol[i], vol[j], eta[i], eta[j], h, True)
+            c[k] = w
+            acc += w
+        diag[i] = mass[i] + dt * acc
+        known[i, 0] = k0
+        known[i, 1] = k1
+        known[i, 2] = k2
+    return c, diag, known
+
+
+@njit(cache=True)
 def surface_weights(offsets, indices, x, weights, free, normal, delta):
     r"""w_i = \sum_j c_ij (r_ij . n_i) / delta_i for free-surface particles (0 elsewhere).
 

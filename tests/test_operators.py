@@ -149,6 +149,43 @@ def test_the_start_of_a_step_in_one_pass_equals_the_three_passes(cube):
     assert np.any(got[4][~wall] != 0.0) and np.any(got[5][~wall] != 0.0)
 
 
+def test_the_pressure_and_viscous_pair_sums_in_one_pass_equal_the_separate_passes(cube):
+    """pressure_sums gives the pressure weights, their row sums, the fluid's divergence
+    and the walls' Neumann source, and viscous_sums the viscous weights (no-slip and
+    free-slip walls), the diagonal and the known walls' coupling, bit for bit as
+    laplacian_weights, assemble_diagonal, divergence, wall_pressure_source,
+    viscous_weights and known_coupling do (which the tests above check against exact
+    answers)."""
+    x, off, idx, r, vol, centre = cube
+    rng = np.random.default_rng(12)
+    n = len(x)
+    wall = x[:, 2] < 0.25
+    normal = np.zeros((n, 3))
+    normal[wall, 2] = 1.0
+    depth = np.where(wall, 0.25 - x[:, 2], 0.0)
+    cap = np.where(rng.random(n) < 0.2, -1.0, 1.5)
+    rho = rng.uniform(2000.0, 2600.0, n)
+    v = rng.normal(size=(n, 3))
+    eta = np.where(wall, 0.0, 10.0 ** rng.uniform(0.0, 4.0, n))
+    mass = rho * vol
+    dt = 7e-3
+    c, coupling, div, source = op.pressure_sums(off, idx, r, x, v, vol, rho, H, wall, dt)
+    c_want = op.laplacian_weights(off, idx, r, vol, 1.0 / rho, H, True)
+    assert np.array_equal(c, c_want)
+    assert np.array_equal(coupling, op.assemble_diagonal(off, c_want, 1.0, np.zeros(n), np.ones(n, bool)))
+    assert np.array_equal(div[~wall], op.divergence(off, idx, r, x, v, vol, H, ~wall)[~wall])
+    assert np.all(div[wall] == 0.0) and np.any(div[~wall] != 0.0)
+    assert np.array_equal(source, op.wall_pressure_source(off, idx, x, v, rho, c_want, wall, dt))
+    assert np.any(source[wall] != 0.0)
+    c, diag, known = op.viscous_sums(off, idx, r, x, vol, eta, H, 1.1, wall, normal, depth, DX, cap,
+                                     dt, mass, v)
+    c_want = op.viscous_weights(off, idx, r, x, vol, eta, H, 1.1, wall, normal, depth, DX, cap)
+    assert np.array_equal(c, c_want)
+    assert np.array_equal(diag, op.assemble_diagonal(off, c_want, dt, mass, ~wall))
+    assert np.array_equal(known, op.known_coupling(off, idx, c_want, dt, ~wall, v))
+    assert np.any(known[~wall] != 0.0)
+
+
 def test_surface_depth_reads_a_flat_surface_off_the_kernel_sum():
     """On a resting lattice under a flat surface, a particle's kernel sum (over the
     lattice's) gives back its depth: half a spacing on the top layer, 1.5 one layer
