@@ -557,17 +557,17 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
     unknown_a = kind_a != WALL
     # no-slip walls by Morris's extrapolation; a slip wall (beta = -1) drops out
     mass = ps["m"]
-    # the weights, the diagonal and the known walls' part of the right-hand side in one
-    # pass over the pairs
-    c, diag, known = op.viscous_sums(off, idx, r_ij, xa, vol_a, eta_a, ph.h, ph.laplacian_factor, ~unknown_a,
-                                     normal_a, depth_a, ph.dx, beta_a, dt, mass, v_a)
+    # the system (the solve holds the unknowns alone; a known row keeps its velocity),
+    # its diagonal and the known walls' part of the right-hand side in one pass over the
+    # pairs
+    system, diag, known = op.viscous_system(off, idx, r_ij, xa, vol_a, eta_a, ph.h, ph.laplacian_factor,
+                                            ~unknown_a, normal_a, depth_a, ph.dx, beta_a, dt, mass, v_a,
+                                            csr.numbering(unknown_a, n))
     unknown = unknown_a[:n]
     rhs = mass[:, None] * ps["v"]
     rhs[unknown] += dt * mass[unknown, None] * accel[unknown]
     rhs += known
-    # the solve holds the unknowns alone; a known row keeps its velocity
     rows = np.flatnonzero(unknown)
-    system = csr.compact(off, idx, c, dt, csr.numbering(unknown_a, n))
     diag_u = diag[rows]
     out = np.empty((len(rows), 3))
 

@@ -484,25 +484,41 @@ def pressure_sums(offsets, indices, dist, x, v, vol, rho, h, is_wall, dt):
 
 
 @njit(cache=True)
-def viscous_sums(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal, depth, dx, beta_max,
-                 dt, mass, v):
-    r"""What the viscous system sums over the pairs, in one pass: the weights c_ij of
-    :func:`viscous_weights`, the diagonal :math:`m_i + \Delta t \sum_j c_{ij}` of the
-    rows that are not walls (:func:`assemble_diagonal`; ``mass`` on wall rows, which are
-    known) and :math:`\Delta t \sum_{j wall} c_{ij} v_j`, what the known wall velocities
-    add to those rows' right-hand side (:func:`known_coupling`; 0 on wall rows); each
-    equal bit for bit to what those functions give.
+def viscous_system(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal, depth, dx, beta_max,
+                   dt, mass, v, number):
+    r"""The viscous system of a step from the pairs, in one pass: the weights c_ij of
+    :func:`viscous_weights`, not kept but written scaled by dt straight into the compact
+    upper half of :func:`parsph.csr.compact` in the numbering ``number`` of the unknowns
+    (the rows that are not walls; :func:`parsph.csr.numbering`); the diagonal
+    :math:`m_i + \Delta t \sum_j c_{ij}` of those rows (:func:`assemble_diagonal`;
+    ``mass`` on wall rows, which are known); and :math:`\Delta t \sum_{j wall} c_{ij} v_j`,
+    what the known wall velocities add to their right-hand side (:func:`known_coupling`;
+    0 on wall rows). Each is equal bit for bit to what those functions give; the
+    weights are never stored whole (8 bytes a pair spared, and their second reading).
 
-    Returns ``(c, diag, known)``, shapes (pairs,), (n,), (n, 3)."""
+    Returns ``((offsets, columns, values), diag, known)``, the first as
+    :func:`parsph.csr.compact` returns it, then shapes (n,) and (n, 3)."""
     n = len(offsets) - 1
-    c = np.empty(len(indices))
+    rows = 0
+    count = 0
+    for i in range(n):
+        row = number[i]
+        if row >= 0:
+            rows += 1
+            for k in range(offsets[i], offsets[i + 1]):
+                count += number[indices[k]] > row
+    out_off = np.zeros(rows + 1, np.int64)
+    # one slot spare for the branch-free write (csr.compact)
+    out_idx = np.empty(count + 1, np.int32)
+    out_w = np.empty(count + 1)
     diag = np.empty(n)
     known = np.zeros((n, 3))
+    m = 0
     for i in range(n):
         if is_wall[i]:
-            c[offsets[i]:offsets[i + 1]] = 0.0
             diag[i] = mass[i]
             continue
+        row = number[i]
         acc = 0.0
         k0 = 0.0
         k1 = 0.0
@@ -518,13 +534,17 @@ def viscous_sums(offsets, indices, dist, x, vol, eta, h, factor, is_wall, normal
                 k2 += s * v[j, 2]
             else:
                 w = factor * _laplacian_pair(dist[k], vol[i], vol[j], eta[i], eta[j], h, True)
-            c[k] = w
             acc += w
+            col = number[j]
+            out_idx[m] = col
+            out_w[m] = dt * w
+            m += col > row
+        out_off[row + 1] = m
         diag[i] = mass[i] + dt * acc
         known[i, 0] = k0
         known[i, 1] = k1
         known[i, 2] = k2
-    return c, diag, known
+    return (out_off, out_idx[:count], out_w[:count]), diag, known
 
 
 @njit(cache=True)

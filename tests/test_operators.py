@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from parsph import csr
 from parsph import operators as op
 from parsph.geometry import lattice, wall_shell
 from parsph.neighbours import build_neighbours
@@ -149,13 +150,13 @@ def test_the_start_of_a_step_in_one_pass_equals_the_three_passes(cube):
     assert np.any(got[4][~wall] != 0.0) and np.any(got[5][~wall] != 0.0)
 
 
-def test_the_pressure_and_viscous_pair_sums_in_one_pass_equal_the_separate_passes(cube):
+def test_the_pressure_sums_and_the_viscous_system_in_one_pass_equal_the_separate_passes(cube):
     """pressure_sums gives the pressure weights, their row sums, the fluid's divergence
-    and the walls' Neumann source, and viscous_sums the viscous weights (no-slip and
-    free-slip walls), the diagonal and the known walls' coupling, bit for bit as
+    and the walls' Neumann source, and viscous_system the compact viscous system (no-slip
+    and free-slip walls), its diagonal and the known walls' coupling, bit for bit as
     laplacian_weights, assemble_diagonal, divergence, wall_pressure_source,
-    viscous_weights and known_coupling do (which the tests above check against exact
-    answers)."""
+    viscous_weights, csr.compact and known_coupling do (which the tests above and
+    tests/test_solver_kernels.py check against exact answers)."""
     x, off, idx, r, vol, centre = cube
     rng = np.random.default_rng(12)
     n = len(x)
@@ -177,10 +178,12 @@ def test_the_pressure_and_viscous_pair_sums_in_one_pass_equal_the_separate_passe
     assert np.all(div[wall] == 0.0) and np.any(div[~wall] != 0.0)
     assert np.array_equal(source, op.wall_pressure_source(off, idx, x, v, rho, c_want, wall, dt))
     assert np.any(source[wall] != 0.0)
-    c, diag, known = op.viscous_sums(off, idx, r, x, vol, eta, H, 1.1, wall, normal, depth, DX, cap,
-                                     dt, mass, v)
+    number = csr.numbering(~wall, n)
+    system, diag, known = op.viscous_system(off, idx, r, x, vol, eta, H, 1.1, wall, normal, depth, DX, cap,
+                                            dt, mass, v, number)
     c_want = op.viscous_weights(off, idx, r, x, vol, eta, H, 1.1, wall, normal, depth, DX, cap)
-    assert np.array_equal(c, c_want)
+    for a, b in zip(system, csr.compact(off, idx, c_want, dt, number)):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
     assert np.array_equal(diag, op.assemble_diagonal(off, c_want, dt, mass, ~wall))
     assert np.array_equal(known, op.known_coupling(off, idx, c_want, dt, ~wall, v))
     assert np.any(known[~wall] != 0.0)
