@@ -228,7 +228,7 @@ def time_step(ps: ParticleSet, dist: Distributor, ph: Physics, remaining: float)
     density-invariant term, which corrects a fraction of the density error per step
     (its velocity goes as 1/dt), kick the whole mix (10 mm/s upward over a resting spread
     at the end of a run, measured)."""
-    speed = np.sqrt((ps["v"] ** 2).sum(axis=1)) if len(ps) else np.zeros(0)
+    speed = op.row_norms(ps["v"])
     vmax = dist.max(speed, empty=0.0)
     dt = ph.dt_max
     if vmax > 0:
@@ -398,7 +398,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # a pressure gradient below: about a fifth of a late slump's pairs
     divr, gc, corr, vsum, gp_old, grad_u = op.start_sums(off, idx, r_ij, xa, vol_a, h, ph.dx, ~wall, p_old, u_a,
                                                          kind_a == WALL, normal_a, depth_a, beta_a)
-    gc_h = np.sqrt((gc ** 2).sum(axis=1)) * h
+    gc_h = op.row_norms(gc) * h
     # div r alone misses surface particles beside a wall that rises above the fluid
     # (the wall fills their support); a lopsided support (|grad C| h large) finds them
     # (only where the support is short of neighbours: a particle pressed against a wall
@@ -491,7 +491,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # 6. advection and shifting
     x_new = ps["x"] + dt * v_new
     if ph.shifting > 0:
-        x_new -= (ph.shifting * h * dt * np.sqrt((v_new ** 2).sum(axis=1)))[:, None] * shift_direction(
+        x_new -= (ph.shifting * h * dt * op.row_norms(v_new))[:, None] * shift_direction(
             ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h,
             kind_a != WALL)
     # the walls at the start of the step, against which both the mix and the fibre ends
@@ -512,7 +512,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
 
     report = StepReport(dt, pre.iterations, vis_iters, pre.residual, vis.residual,
                         dist.count(int(free.sum())),
-                        dist.max(np.sqrt((v_new ** 2).sum(axis=1)), empty=0.0),
+                        dist.max(op.row_norms(v_new), empty=0.0),
                         dist.max(np.array([stretch]), empty=0.0))
     return ps, report
 
@@ -540,7 +540,7 @@ def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h,
     gc_a = np.concatenate([gc, dist.refresh(gc)])
     # the fluid's surface: a wall's grad C, from its fluid neighbours alone, is not it
     normal = op.kernel_average(off, idx, r_ij, vol_a, gc_a, h, fluid_a, near)
-    length = np.sqrt((normal ** 2).sum(axis=1))
+    length = op.row_norms(normal)
     # a particle with no clear surface direction (a droplet) is left where it is
     near &= length * h > 0.1 * FREE_SURFACE_GRADIENT
     nh = normal[near] / length[near, None]
@@ -628,7 +628,7 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, sums, div, fr
     # a free-surface particle with a clear outward normal gets p = 0 at the surface half a
     # spacing beyond it (op.surface_weights); one without follows its neighbours
     # (surface_rows), and one without neighbours (a lone droplet) gets p = 0
-    gc_norm = np.sqrt((gc ** 2).sum(axis=1))
+    gc_norm = op.row_norms(gc)
     outward = -gc / np.where(gc_norm > 0, gc_norm, 1.0)[:, None]
     w_surf = np.zeros(n)
     if SURFACE_OFFSET > 0:

@@ -36,6 +36,19 @@ def difference(x, i, j):
 
 
 @njit(cache=True)
+def row_norms(a):
+    """|a_i| of each row of an (n, 3) array: what ``np.sqrt((a ** 2).sum(axis=1))``
+    gives, bit for bit (the same three products, added in the same order), in a third
+    of its time and with no temporary (numpy's sum along a row of three takes its slow
+    path: 1.2 ms for 49,000 rows, where a step calls it half a dozen times)."""
+    n = a.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = np.sqrt(a[i, 0] * a[i, 0] + a[i, 1] * a[i, 1] + a[i, 2] * a[i, 2])
+    return out
+
+
+@njit(cache=True)
 def support_sums(offsets, indices, dist, x, vol, h, dx, rows):
     r"""The sums over each support that the step needs of the geometry alone, in one pass
     over the pairs (they share |r_ij| and F_ij):

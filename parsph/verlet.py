@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .operators import row_norms
+
 #: fewest steps the lists must be expected to serve for a step to search with the skin.
 #: In a late slump's thin layer the filter costs about a fifth of a plain search, so
 #: there 2 steps pay for the wider search; from Mix 1's 20 s state to 24 s on 2 ranks
@@ -85,7 +87,7 @@ class VerletLists:
         across a periodic face."""
         if not self.ready:
             return True
-        moved = float(np.sqrt(((x - self.x_ref) ** 2).sum(axis=1)).max()) if len(x) else 0.0
+        moved = float(row_norms(x - self.x_ref).max()) if len(x) else 0.0
         box = dist.box
         lo, hi = np.asarray(box.lo, float), np.asarray(box.hi, float)
         periodic = np.asarray(box.periodic, bool)

@@ -150,6 +150,14 @@ def test_the_start_of_a_step_in_one_pass_equals_the_three_passes(cube):
     assert np.any(got[4][~wall] != 0.0) and np.any(got[5][~wall] != 0.0)
 
 
+def test_row_norms_are_numpys_bit_for_bit():
+    """row_norms gives np.sqrt((a ** 2).sum(axis=1)) bit for bit, on a strided view too,
+    and nothing for no rows."""
+    a = np.random.default_rng(3).normal(size=(1001, 3)) * 10.0 ** np.arange(-6, 5, 1.0).repeat(91)[:, None]
+    for b in (a, a[::3], a[:0]):
+        assert np.array_equal(op.row_norms(b), np.sqrt((b ** 2).sum(axis=1)))
+
+
 def test_the_pressure_sums_and_the_viscous_system_in_one_pass_equal_the_separate_passes(cube):
     """pressure_sums gives the pressure weights, their row sums, the fluid's divergence
     and the walls' Neumann source, and viscous_system the compact viscous system (no-slip
