@@ -33,20 +33,28 @@ def numbering(unknown_a, n):
 
 
 @njit(cache=True)
+def upper_size(offsets, indices, number):
+    """(rows, couplings) of the compact upper half of :func:`compact`: the owned
+    unknowns, and their couplings to the unknown columns after them."""
+    rows = 0
+    count = 0
+    for i in range(len(offsets) - 1):
+        row = number[i]
+        if row >= 0:
+            rows += 1
+            for k in range(offsets[i], offsets[i + 1]):
+                count += number[indices[k]] > row
+    return rows, count
+
+
+@njit(cache=True)
 def compact(offsets, indices, weights, scale, number):
     """(offsets, columns int32, scale * weights) of the couplings of the unknown rows
     to the unknown columns after them, in the numbering ``number`` of the unknowns
     (:func:`numbering`; -1 for a known particle): one row for each owned unknown, in
     order."""
     n = len(offsets) - 1
-    rows = 0
-    count = 0
-    for i in range(n):
-        row = number[i]
-        if row >= 0:
-            rows += 1
-            for k in range(offsets[i], offsets[i + 1]):
-                count += number[indices[k]] > row
+    rows, count = upper_size(offsets, indices, number)
     out_off = np.zeros(rows + 1, np.int64)
     # branch-free (the neighbours of a row come in cell order, so "after" is a coin
     # toss): every coupling is written, the end moves past those kept; one slot spare

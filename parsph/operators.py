@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .csr import upper_size
 from .kernels import f_wendland, w_wendland
 
 #: eta^2 = EPS2 * h^2 keeps 1/r^2 finite in the Laplacians (Morris et al. 1997)
@@ -512,14 +513,7 @@ def viscous_system(offsets, indices, dist, x, vol, eta, h, factor, is_wall, norm
     Returns ``((offsets, columns, values), diag, known)``, the first as
     :func:`parsph.csr.compact` returns it, then shapes (n,) and (n, 3)."""
     n = len(offsets) - 1
-    rows = 0
-    count = 0
-    for i in range(n):
-        row = number[i]
-        if row >= 0:
-            rows += 1
-            for k in range(offsets[i], offsets[i + 1]):
-                count += number[indices[k]] > row
+    rows, count = upper_size(offsets, indices, number)
     out_off = np.zeros(rows + 1, np.int64)
     # one slot spare for the branch-free write (csr.compact)
     out_idx = np.empty(count + 1, np.int32)

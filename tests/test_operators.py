@@ -125,6 +125,18 @@ def test_passes_over_some_rows_leave_the_others_at_their_stated_values(cube):
         assert np.any(a[~rows] != 0.0)
 
 
+def _plate(x, rng):
+    """The cube's lowest layers as a wall plate (normal +z, its surface at z = 0.25),
+    a fifth of its particles free-slip (cap -1), the others no-slip (cap 1.5)."""
+    n = len(x)
+    wall = x[:, 2] < 0.25
+    normal = np.zeros((n, 3))
+    normal[wall, 2] = 1.0
+    depth = np.where(wall, 0.25 - x[:, 2], 0.0)
+    cap = np.where(rng.random(n) < 0.2, -1.0, 1.5)
+    return wall, normal, depth, cap
+
+
 def test_the_start_of_a_step_in_one_pass_equals_the_three_passes(cube):
     """start_sums gives the corrected pressure gradient and the velocity gradient (with
     a plate of no-slip and free-slip wall particles) bit for bit as gradient and
@@ -133,11 +145,7 @@ def test_the_start_of_a_step_in_one_pass_equals_the_three_passes(cube):
     x, off, idx, r, vol, centre = cube
     rng = np.random.default_rng(11)
     n = len(x)
-    wall = x[:, 2] < 0.25
-    normal = np.zeros((n, 3))
-    normal[wall, 2] = 1.0
-    depth = np.where(wall, 0.25 - x[:, 2], 0.0)
-    cap = np.where(rng.random(n) < 0.2, -1.0, 1.5)
+    wall, normal, depth, cap = _plate(x, rng)
     p = rng.random(n)
     v = rng.random((n, 3))
     got = op.start_sums(off, idx, r, x, vol, H, DX, ~wall, p, v, wall, normal, depth, cap)
@@ -168,11 +176,7 @@ def test_the_pressure_sums_and_the_viscous_system_in_one_pass_equal_the_separate
     x, off, idx, r, vol, centre = cube
     rng = np.random.default_rng(12)
     n = len(x)
-    wall = x[:, 2] < 0.25
-    normal = np.zeros((n, 3))
-    normal[wall, 2] = 1.0
-    depth = np.where(wall, 0.25 - x[:, 2], 0.0)
-    cap = np.where(rng.random(n) < 0.2, -1.0, 1.5)
+    wall, normal, depth, cap = _plate(x, rng)
     rho = rng.uniform(2000.0, 2600.0, n)
     v = rng.normal(size=(n, 3))
     eta = np.where(wall, 0.0, 10.0 ** rng.uniform(0.0, 4.0, n))
