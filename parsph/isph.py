@@ -555,11 +555,10 @@ def _viscous_predictor(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, v_a,
     ``accel`` (n x 3, m/s^2) of the unknown rows."""
     n = len(ps)
     unknown_a = kind_a != WALL
-    # no-slip walls by Morris's extrapolation; a slip wall (beta = -1) drops out
     mass = ps["m"]
     # the system (the solve holds the unknowns alone; a known row keeps its velocity),
     # its diagonal and the known walls' part of the right-hand side in one pass over the
-    # pairs
+    # pairs; no-slip walls by Morris's extrapolation, a slip wall (beta = -1) drops out
     system, diag, known = op.viscous_system(off, idx, r_ij, xa, vol_a, eta_a, ph.h, ph.laplacian_factor,
                                             ~unknown_a, normal_a, depth_a, ph.dx, beta_a, dt, mass, v_a,
                                             csr.numbering(unknown_a, n))
