@@ -398,7 +398,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # a pressure gradient below: about a fifth of a late slump's pairs
     divr, gc, corr, vsum, gp_old, grad_u = op.start_sums(off, idx, r_ij, xa, vol_a, h, ph.dx, ~wall, p_old, u_a,
                                                          kind_a == WALL, normal_a, depth_a, beta_a)
-    gc_h = op.row_norms(gc) * h
+    gc_norm = op.row_norms(gc)
+    gc_h = gc_norm * h
     # div r alone misses surface particles beside a wall that rises above the fluid
     # (the wall fills their support); a lopsided support (|grad C| h large) finds them
     # (only where the support is short of neighbours: a particle pressed against a wall
@@ -466,8 +467,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # through the fluid's divergence
     # the pressure equation's pair sums in one pass: its weights and their row sums, and
     # the divergence of the fluid's rows, the Neumann source of the walls' (see _pressure)
-    sums = op.pressure_sums(off, idx, r_ij, xa, vs_a, vol_a, rho_a, h, kind_a == WALL, dt)
-    div = sums[2]
+    c_p, coupling, div, source = op.pressure_sums(off, idx, r_ij, xa, vs_a, vol_a, rho_a, 1.0 / rho_a, h,
+                                                  kind_a == WALL, dt)
     if ph.density_relaxation > 0:
         # density-invariant term (Asai et al. 2012): the compression the approximate
         # projection leaves behind is pushed back out over the following steps. The
@@ -477,7 +478,8 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
         rho_k = vsum / ph.lattice_density
         full = ~wall & ~free & (divr > FULL_SUPPORT)
         div = div + np.where(full, ph.density_relaxation * (1.0 - rho_k) / dt, 0.0)
-    p, pre = _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, sums, div, free, gc, tm)
+    p, pre = _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, c_p, coupling, source, div, free,
+                       gc, gc_norm, tm)
     ps["p"] = p
     ps["free_surface"] = free.astype(np.int8)
 
@@ -609,12 +611,13 @@ def surface_rows(free, w, gc_h, coupling, floor):
     return w, free & (w > 0)
 
 
-def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, sums, div, free, gc, tm):
+def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, c, coupling, source, div, free, gc, gc_norm,
+              tm):
     """The pressure Poisson equation (module docstring, phase 4) and its solve, from the
-    pair sums of :func:`parsph.operators.pressure_sums` (``sums``) and the divergence
-    ``div`` of the predicted velocity (with the density-invariant term)."""
+    weights ``c``, their row sums ``coupling`` and the walls' Neumann ``source`` of
+    :func:`parsph.operators.pressure_sums`, the divergence ``div`` of the predicted
+    velocity (with the density-invariant term) and |grad C| (``gc_norm``)."""
     n = len(ps)
-    c, coupling, _, source = sums
     # Walls are not a conductor: with wall-wall couplings the pressure flux of the fluid
     # would leak through the wall and exit at the free surface beside it (the base
     # pressure then falls by the share of wall in the cross-section). A wall row couples
@@ -627,7 +630,6 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, sums, div, fr
     # a free-surface particle with a clear outward normal gets p = 0 at the surface half a
     # spacing beyond it (op.surface_weights); one without follows its neighbours
     # (surface_rows), and one without neighbours (a lone droplet) gets p = 0
-    gc_norm = op.row_norms(gc)
     outward = -gc / np.where(gc_norm > 0, gc_norm, 1.0)[:, None]
     w_surf = np.zeros(n)
     if SURFACE_OFFSET > 0:

@@ -454,10 +454,10 @@ def wall_pressure_source(offsets, indices, x, v, rho, weights, is_wall, dt):
 
 
 @njit(cache=True)
-def pressure_sums(offsets, indices, dist, x, v, vol, rho, h, is_wall, dt):
+def pressure_sums(offsets, indices, dist, x, v, vol, rho, inv_rho, h, is_wall, dt):
     r"""What the pressure equation sums over the pairs, in one pass (the second to fourth
     reading of each pair's neighbour and distance spared): the weights c_ij of
-    :func:`laplacian_weights` with coef = 1/rho (harmonic), their row sums
+    :func:`laplacian_weights` with coef = ``inv_rho`` = 1/rho (harmonic), their row sums
     :math:`\sum_j c_{ij}`, the divergence of ``v`` of :func:`divergence` over the
     neighbours that are not walls, on the rows that are not walls (0 on wall rows), and
     :func:`wall_pressure_source` on the wall rows (0 elsewhere); each equal bit for bit
@@ -471,12 +471,11 @@ def pressure_sums(offsets, indices, dist, x, v, vol, rho, h, is_wall, dt):
     source = np.zeros(n)
     for i in range(n):
         wall_i = is_wall[i]
-        ci = 1.0 / rho[i]
         sum_c = 0.0
         acc = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
-            w = _laplacian_pair(dist[k], vol[i], vol[j], ci, 1.0 / rho[j], h, True)
+            w = _laplacian_pair(dist[k], vol[i], vol[j], inv_rho[i], inv_rho[j], h, True)
             c[k] = w
             sum_c += w
             if is_wall[j]:

@@ -296,10 +296,12 @@ def neighbour_table(cell_ijk, number, shape, reach):
 
 
 @njit(cache=True)
-def _stencil_columns(stencil, neighbour):
-    """E's compressed columns from its stencil: column b holds the rows
-    a = neighbour[b, s] (ascending with s) with the entry of a at the opposite slot,
-    e[a, slots - 1 - s], where that is not zero."""
+def coarse_operator(stencil, neighbour):
+    """E in compressed sparse columns ``(indptr, indices, data)`` from its stencil
+    (:func:`coarse_rows`): e[a, s] is the entry of row a in the column of the aggregate
+    at slot s, neighbour[a, s], so column b holds the rows a = neighbour[b, s]
+    (ascending with s) with the entry of a at the opposite slot, e[a, slots - 1 - s],
+    where that is not zero. E is symmetric, so these are its compressed rows too."""
     nc, slots = stencil.shape
     indptr = np.zeros(nc + 1, np.int64)
     for b in range(nc):
@@ -319,13 +321,6 @@ def _stencil_columns(stencil, neighbour):
                 data[m] = stencil[a, slots - 1 - s]
                 m += 1
     return indptr, indices, data
-
-
-def coarse_operator(stencil, neighbour):
-    """E in compressed sparse columns ``(indptr, indices, data)`` from its stencil
-    (:func:`coarse_rows`): e[a, s] is the entry of row a in the column of the aggregate
-    at slot s, neighbour[a, s]. E is symmetric, so these are its compressed rows too."""
-    return _stencil_columns(stencil, neighbour)
 
 
 class CoarseFactor:

@@ -182,7 +182,7 @@ def test_the_pressure_sums_and_the_viscous_system_in_one_pass_equal_the_separate
     eta = np.where(wall, 0.0, 10.0 ** rng.uniform(0.0, 4.0, n))
     mass = rho * vol
     dt = 7e-3
-    c, coupling, div, source = op.pressure_sums(off, idx, r, x, v, vol, rho, H, wall, dt)
+    c, coupling, div, source = op.pressure_sums(off, idx, r, x, v, vol, rho, 1.0 / rho, H, wall, dt)
     c_want = op.laplacian_weights(off, idx, r, vol, 1.0 / rho, H, True)
     assert np.array_equal(c, c_want)
     assert np.array_equal(coupling, op.assemble_diagonal(off, c_want, 1.0, np.zeros(n), np.ones(n, bool)))
