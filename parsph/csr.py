@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from .compiled import use_compiled
 
 
 def numbering(unknown_a, n):
@@ -121,3 +122,7 @@ def matvec3(offsets, indices, weights, diag, u, out):
         out[i, 0] -= a0
         out[i, 1] -= a1
         out[i, 2] -= a2
+
+
+# the kernels compiled ahead of time, where they are built from these sources
+use_compiled(globals())

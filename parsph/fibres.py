@@ -29,6 +29,7 @@ from numba import njit
 from . import operators as op
 from .kinds import FIBRE_END, FLUID, WALL
 from .neighbours import build_neighbours
+from .compiled import use_compiled
 
 #: an end is clear of the walls when no wall particle is nearer than this many spacings
 WALL_CLEARANCE = 1.0
@@ -464,3 +465,7 @@ def directions(x: np.ndarray, groups: np.ndarray, ids: np.ndarray, box: Box) -> 
     labels, a, b = fibre_pairs(groups, ids)
     d = box.minimum_image(x[b] - x[a])
     return labels, d / np.linalg.norm(d, axis=1)[:, None]
+
+
+# the kernels compiled ahead of time, where they are built from these sources
+use_compiled(globals())

@@ -170,7 +170,7 @@ def lattice_laplacian_factor(h_over_dx: float) -> float:
 
     r = _lattice(h_over_dx)
     r = r[r > 0]
-    f = np.array([f_wendland(ri, h_over_dx) for ri in r])
+    f = np.array([f_wendland.py_func(ri, h_over_dx) for ri in r])
     s = -(f * r ** 2 * r ** 2 / (r ** 2 + EPS2 * h_over_dx ** 2)).sum()
     return float(3.0 / s)
 
@@ -181,7 +181,7 @@ def lattice_kernel_sum(h_over_dx: float) -> float:
     density-invariant term compares against so that the initial lattice is at rest."""
     from .kernels import w_wendland
 
-    return float(sum(w_wendland(ri, h_over_dx) for ri in _lattice(h_over_dx)))
+    return float(sum(w_wendland.py_func(ri, h_over_dx) for ri in _lattice(h_over_dx)))
 
 
 #: the deepest a free-surface particle's surface is put by its kernel sum, in spacings:
@@ -202,7 +202,7 @@ def surface_depth_table(h_over_dx: float) -> tuple[tuple, tuple]:
     from .kernels import w_wendland
 
     g = _lattice_points(h_over_dx)
-    w = np.array([w_wendland(r, h_over_dx) for r in _lattice(h_over_dx)])
+    w = np.array([w_wendland.py_func(r, h_over_dx) for r in _lattice(h_over_dx)])
     d = np.linspace(SURFACE_OFFSET, SURFACE_DEPTH_MAX, 21)
     c = [float((w * np.clip(di - g[:, 2] + 0.5, 0.0, 1.0)).sum() / w.sum()) for di in d]
     return tuple(c), tuple(float(di) for di in d)

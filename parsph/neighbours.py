@@ -55,6 +55,7 @@ import math
 
 import numpy as np
 from numba import njit
+from .compiled import use_compiled
 
 __all__ = ["build_neighbours", "filter_neighbours", "pairs_brute_force"]
 
@@ -508,3 +509,7 @@ def pairs_brute_force(x, radius, n_query, skip=None):
         indices = np.empty(0, dtype=np.int64)
         distances = np.empty(0, dtype=np.float64)
     return offsets, indices, distances
+
+
+# the kernels compiled ahead of time, where they are built from these sources
+use_compiled(globals())

@@ -22,6 +22,7 @@ from numba import njit
 
 from .csr import upper_size
 from .kernels import f_wendland, w_wendland
+from .compiled import use_compiled
 
 #: eta^2 = EPS2 * h^2 keeps 1/r^2 finite in the Laplacians (Morris et al. 1997)
 EPS2 = 0.01
@@ -73,8 +74,8 @@ def support_sums(offsets, indices, dist, x, vol, h, dx, rows):
     n_all = x.shape[0]
     none = np.zeros(n_all)
     walls = np.zeros(n_all, np.bool_)
-    return start_sums(offsets, indices, dist, x, vol, h, dx, rows, none, np.zeros((n_all, 3)), walls,
-                      np.zeros((n_all, 3)), none, none)[:4]
+    return _start_sums(offsets, indices, dist, x, vol, h, dx, rows, none, np.zeros((n_all, 3)), walls,
+                       np.zeros((n_all, 3)), none, none)[:4]
 
 
 @njit(cache=True)
@@ -161,6 +162,11 @@ def start_sums(offsets, indices, dist, x, vol, h, dx, rows, p, u, is_wall, norma
             grad_p[i, c] = corr[i, c, 0] * p0 + corr[i, c, 1] * p1 + corr[i, c, 2] * p2
         _apply_correction(t, corr, i, grad_u)
     return divr, gradc, corr, vsum, grad_p, grad_u
+
+
+#: start_sums for support_sums to call: the kernels a kernel calls stay numba's
+#: dispatchers (parsph.compiled), and start_sums itself is called from the step
+_start_sums = start_sums
 
 
 @njit(cache=True, inline="always")
@@ -659,3 +665,7 @@ def kernel_average(offsets, indices, dist, vol, f, h, use, rows):
         out[i, 1] = a1 / s
         out[i, 2] = a2 / s
     return out
+
+
+# the kernels compiled ahead of time, where they are built from these sources
+use_compiled(globals())

@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from .kinds import WALL
+from .compiled import use_compiled
 
 
 @njit(cache=True)
@@ -89,3 +90,7 @@ def describe(pocket: np.ndarray, x: np.ndarray, kind: np.ndarray, dist) -> str:
     return (f"{count} particle(s) of the pressure system, {n_mix} of them the mix, have no path "
             f"through it to the free surface ({'the mix' if n_mix else 'they'} at {box} m): a "
             f"part with no pressure reference, whose system is singular")
+
+
+# the kernels compiled ahead of time, where they are built from these sources
+use_compiled(globals())

@@ -42,6 +42,7 @@ from cvxopt import cholmod as _cholmod
 from cvxopt import matrix as _cvx_matrix
 from cvxopt import spmatrix as _cvx_spmatrix
 from numba import njit
+from .compiled import use_compiled
 
 #: the preconditioners a solve can use (``solver.preconditioner``)
 PRECONDITIONERS = ("two-level", "jacobi")
@@ -436,3 +437,7 @@ class TwoLevel:
 
     def __call__(self, r):
         return self.fused(r)[0]
+
+
+# the kernels compiled ahead of time, where they are built from these sources
+use_compiled(globals())

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from .compiled import use_compiled
 
 
 @njit(cache=True)
@@ -39,3 +40,7 @@ def stress(gdot: np.ndarray, eta: float, tau0: float, m: float) -> np.ndarray:
     """tau(gdot) of the regularised law, in Pa."""
     gdot = np.asarray(gdot, dtype=np.float64)
     return eta * gdot + tau0 * -np.expm1(-m * gdot)
+
+
+# the kernels compiled ahead of time, where they are built from these sources
+use_compiled(globals())
