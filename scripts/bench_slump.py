@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from parsph import compiled
 from parsph.config import load_config
 from parsph.simulation import run
 from parsph.timing import CG_PARTS, PHASES, PhaseTimer
@@ -114,6 +115,9 @@ def main() -> None:
             "memory_bytes_per_mix_particle": extra_b / mix,
             "load_average_1_5_15": list(os.getloadavg()),
             "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cpus",
+            # the kernels as the extension compiled ahead of time, or on numba's JIT
+            "kernels_compiled_ahead": compiled._extension() is not None,
+            "jit_kernels_used_rank0": compiled.jit_kernels(),
             "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR", ""),
         }
         print(json.dumps(rec), flush=True)

@@ -95,6 +95,11 @@ if cold and warm:
     print(f"JIT compilation: {cold[-1]['run_s'] - warm[-1]['run_s']:.1f} s (a run of 2 steps: "
           f"{cold[-1]['run_s']:.1f} s with an empty numba cache, {warm[-1]['run_s']:.1f} s with a warm one; "
           f"first step {cold[-1]['first_step_s']:.1f} s against {warm[-1]['first_step_s']:.1f} s)")
+aot = [r for r in slump if r["label"] == "compile-aot"]
+if aot and warm:
+    print(f"kernels compiled ahead of time: a run of 2 steps {aot[-1]['run_s']:.1f} s, first step "
+          f"{aot[-1]['first_step_s']:.1f} s (on the JIT with a warm cache: {warm[-1]['run_s']:.1f} s, "
+          f"{warm[-1]['first_step_s']:.1f} s)")
 loads = [r["load_average_1_5_15"][0] for r in slump]
 if loads:
     print(f"1-minute load average at the end of the runs: {min(loads):.2f} to {max(loads):.2f} "
