@@ -21,7 +21,12 @@ time (``numba.pycc``), the same functions load as a plain extension module of a 
   is) and calls the compiled function; a call with other types goes to numba's JIT
   dispatcher as before. A kernel that another kernel calls is not exported: it keeps
   its dispatcher under its name, by which numba finds it when it compiles the caller.
-  ``PARSPH_AOT=0`` keeps everything on the JIT.
+
+Opt in with ``PARSPH_AOT=1``; the default is the JIT. At 1e6 particles on 2 ranks the
+compiled ``csr.matvec`` and ``matvec3`` ran about 45% slower than the JIT's in the run
+(a step 24.0 and 26.4 s against 18.7 and 20.4 s; 20.7 s with those two on the JIT),
+though not alone on synthetic rows (50 against 48 ms); why is not found. At the paper's
+size the extension is as fast or faster and saves about 60 MB a rank.
 
 The compiled code is numba's for the same types, with the same error model, on the same
 CPU model as the JIT's, so that a run gives the same numbers either way (tested).
@@ -145,7 +150,7 @@ def _extension():
     """The compiled extension if it is built from the present sources, else None."""
     if not _loaded:
         ext = None
-        if os.environ.get("PARSPH_AOT", "1") != "0" and _STAMP.exists():
+        if os.environ.get("PARSPH_AOT", "0") == "1" and _STAMP.exists():
             try:
                 # built from the present sources, for this CPU (a node of another kind
                 # that shares the file system keeps to the JIT)

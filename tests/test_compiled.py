@@ -70,8 +70,8 @@ if MPI.COMM_WORLD.rank == 0:
 
 
 def test_a_run_on_the_compiled_kernels_is_the_jit_run_and_starts_no_jit(tmp_path):
-    """A short slump with fibres on 2 ranks, once on the extension and once on the JIT
-    (PARSPH_AOT=0): the same particles, bit for bit, and on the extension numba's JIT is
+    """A short slump with fibres on 2 ranks, once on the extension (PARSPH_AOT=1) and once
+    on the JIT (the default): the same particles, bit for bit, and on the extension numba's JIT is
     never used on either rank (its
     compiler and runtime: the 58 MB a rank that the extension saves)."""
     script = tmp_path / "run.py"
