@@ -33,6 +33,7 @@ CPU model as the JIT's, so that a run gives the same numbers either way (tested)
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import json
@@ -64,7 +65,7 @@ def _host_cpu() -> str:
     return ll.get_host_cpu_name()
 
 
-def source_stamp(cpu: str | None = None) -> str:
+def source_stamp() -> str:
     """A hash of what the compiled module is built from: the kernel modules' sources,
     the signature file, numba's and Python's versions and the CPU model."""
     import numba
@@ -73,7 +74,7 @@ def source_stamp(cpu: str | None = None) -> str:
     for name in (*KERNEL_MODULES, "compiled"):
         h.update((_HERE / f"{name}.py").read_bytes())
     h.update(_SIGNATURES.read_bytes() if _SIGNATURES.exists() else b"")
-    h.update(f"{numba.__version__} {sys.version_info[:2]} {cpu or _host_cpu()}".encode())
+    h.update(f"{numba.__version__} {sys.version_info[:2]} {_host_cpu()}".encode())
     return h.hexdigest()[:16]
 
 
@@ -143,25 +144,22 @@ class _Compiled:
         return getattr(self.jit, name)
 
 
-_loaded: list = []  # [module or None], filled on first use
-
-
+@functools.cache
 def _extension():
-    """The compiled extension if it is built from the present sources, else None."""
-    if not _loaded:
-        ext = None
-        if os.environ.get("PARSPH_AOT", "0") == "1" and _STAMP.exists():
-            try:
-                # built from the present sources, for this CPU (a node of another kind
-                # that shares the file system keeps to the JIT)
-                if json.loads(_STAMP.read_text())["stamp"] == source_stamp():
-                    ext = importlib.import_module(f"parsph.{MODULE}")
-            except (ImportError, OSError, ValueError, KeyError):
-                ext = None
-        _loaded.append(ext)
-    return _loaded[0]
+    """The compiled extension if asked for (PARSPH_AOT=1) and built from the present
+    sources, for this CPU (a node of another kind that shares the file system keeps to
+    the JIT); else None."""
+    if os.environ.get("PARSPH_AOT", "0") != "1" or not _STAMP.exists():
+        return None
+    try:
+        if json.loads(_STAMP.read_text())["stamp"] == source_stamp():
+            return importlib.import_module(f"parsph.{MODULE}")
+    except (ImportError, OSError, ValueError, KeyError):
+        pass
+    return None
 
 
+@functools.cache
 def _signatures() -> dict:
     return json.loads(_SIGNATURES.read_text()) if _SIGNATURES.exists() else {}
 
@@ -192,7 +190,9 @@ def jit_kernels() -> list[str]:
     used = []
     for module in KERNEL_MODULES:
         mod = sys.modules.get(f"parsph.{module}")
-        for name, obj in sorted(vars(mod).items()) if mod is not None else ():
+        if mod is None:
+            continue
+        for name, obj in sorted(vars(mod).items()):
             jit = getattr(obj, "jit", obj)
             if isinstance(jit, CPUDispatcher) and jit.overloads:
                 used.append(f"{module}.{name}")
@@ -264,8 +264,7 @@ def build(verbose: bool = False) -> Path | None:
     sigs = _signatures()
     if not sigs:
         return None
-    cpu = _host_cpu()
-    stamp = source_stamp(cpu)
+    stamp = source_stamp()
     if _STAMP.exists() and json.loads(_STAMP.read_text()).get("stamp") == stamp:
         if any(_HERE.glob(f"{MODULE}*.so")):
             _STAMP.touch()  # newer than the sources again (scripts/setup compares times)
@@ -275,7 +274,7 @@ def build(verbose: bool = False) -> Path | None:
 
     cc = CC(MODULE)
     cc.output_dir = str(_HERE)
-    cc.target_cpu = cpu
+    cc.target_cpu = _host_cpu()
     cc.verbose = verbose
     for module, funcs in sigs.items():
         mod = importlib.import_module(f"parsph.{module}")
@@ -285,7 +284,7 @@ def build(verbose: bool = False) -> Path | None:
                 cc.export(_export_name(module, func, k), f"({', '.join(spec)},)")(py_func)
     _STAMP.unlink(missing_ok=True)
     cc.compile()
-    _STAMP.write_text(json.dumps({"stamp": stamp, "cpu": cpu}) + "\n")
+    _STAMP.write_text(json.dumps({"stamp": stamp}) + "\n")
     return _STAMP
 
 

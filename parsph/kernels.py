@@ -50,6 +50,8 @@ import math
 
 from numba import njit
 
+from .compiled import use_compiled
+
 __all__ = ["w_wendland", "dwdr_wendland", "f_wendland", "SUPPORT_FACTOR"]
 
 #: Support radius in units of the smoothing length: ``h_support = 2 h``.
@@ -131,3 +133,7 @@ def f_wendland(r, h):
         return 0.0
     t = 1.0 - 0.5 * q
     return -5.0 * _ALPHA_COEF / (h * h * h * h * h) * t * t * t
+
+
+# the kernels compiled ahead of time, where they are built from these sources
+use_compiled(globals())
