@@ -112,11 +112,16 @@ class HealthCheck:
         the kernel support 2h: how far beyond the box a particle has certainly escaped.
     fibre_length_m, cg_maxiter
         L0 and the CG iteration limit, for the messages.
+    keep_mix_out
+        whether the run keeps its mix out of the walls (``walls.keep_mix_out``): if not,
+        a particle that leaves the box through a wall is advised to.
     """
 
     def __init__(self, dist: Distributor, ps: ParticleSet, reference: dict | None,
-                 limit_m_s: float, support_m: float, fibre_length_m: float, cg_maxiter: int):
+                 limit_m_s: float, support_m: float, fibre_length_m: float, cg_maxiter: int,
+                 keep_mix_out: bool = False):
         self.dist = dist
+        self.keep_mix_out = keep_mix_out
         self.limit = limit_m_s
         self.support = support_m
         self.fibre_length = fibre_length_m
@@ -237,6 +242,13 @@ class HealthCheck:
             out.advice.append("a particle crosses a wall when a step carries it further than "
                               "the wall is thick: try a smaller time step (solver.cfl, "
                               "solver.dt_max_s), or check that the walls close the fluid in")
+            if not self.keep_mix_out:
+                # the walls' pressure alone lets the mix into them, and a plate only three
+                # spacings thick can let a particle through: Mix 1's slump at 4.5 mm lost
+                # a mortar particle through its plate at 16 s (README, "The mix settles")
+                out.advice.append("keep the mix out of the walls (walls.keep_mix_out = true, the "
+                                  "L-boxes' default): without it the walls' pressure alone holds "
+                                  "the mix, and a particle can sink through a plate")
             bad["escaped"] = ps.ids[self._escaped(ps["x"], ps["kind"])]
         if not out.length_error <= FIBRE_LENGTH_TOLERANCE:
             out.problems.append(f"a fibre is off its length L0 = {self.fibre_length:.4g} m by "

@@ -236,7 +236,7 @@ def _run(cfg, out: Path, comm: MPI.Comm, restart: bool, stop: StopRequest,
     wall_speed = max(wall_speed, state.dist.max(np.sqrt((state.ps["v"] ** 2).sum(axis=1)), empty=0.0))
     health = HealthCheck(state.dist, state.ps, state.extra.get("health_reference"),
                          speed_limit(ph.gravity, state.dist.box, wall_speed), 2.0 * ph.h,
-                         cfg.fibres.length_m, ph.cg_maxiter)
+                         cfg.fibres.length_m, ph.cg_maxiter, keep_mix_out=cfg.walls.keep_mix_out)
     x = state.extra
     x["health_reference"] = health.reference
     for key in RECORD_KEYS:

@@ -109,6 +109,13 @@ def test_escape_through_a_wall_but_not_across_a_periodic_face_nor_by_a_wall():
     text = v.message(7, 0.5)
     assert "1 particle(s) left the box by more than the kernel support 0.026 m" in text
     assert "outside the box: particle ids [10] on rank 0" in text
+    # a run that lets the mix into its walls is told how to keep it out; one that keeps
+    # it out is not
+    assert "walls.keep_mix_out = true" in text
+    dist, start = particles()
+    kept = HealthCheck(dist, start, None, 1.0, SUPPORT, L0, 500, keep_mix_out=True)
+    text = kept.check(ps, start, report(), 0.5, 7).message(7, 0.5)
+    assert "outside the box: particle ids [10] on rank 0" in text and "keep_mix_out" not in text
 
 
 def test_a_fibre_off_its_length():
