@@ -16,7 +16,7 @@ With :math:`\tau_0 = 0` it is Huppert's (1982) current, whose front goes as
 everywhere, is :math:`h = \sqrt{2 \tau_0 (R - r) / (\rho g)}`, whose volume gives Roussel
 & Coussot's radius (:func:`parsph.mixes.spread_radius`). Both are the tests
 (``tests/test_thin_film.py``). Between the two the layer approaches its rest slowly:
-where the stress exceeds tau0 by :math:`\Delta\tau`, the front moves at about
+where the wall stress exceeds tau0 by :math:`\Delta\tau`, the plug rides at about
 :math:`h \Delta\tau^2 / (2 \eta \tau_w)`, so a mix of high viscosity and low yield stress
 still creeps by the rest test's 1 mm/s with its stress well above tau0 (README, "How far
 the Bingham law lets a slump creep").

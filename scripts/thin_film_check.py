@@ -4,8 +4,9 @@
 The run's snapshot nearest ``--from`` gives the layer's height per ring (its mix
 particles' lattice volume over each ring's area); the film then spreads it with the run's
 density, plastic viscosity and yield stress. Printed: both diameters at the same times,
-each one's rest by the slump's own test (the least-squares growth over the last 2 s below
-1 mm/s), and the film's diameter long after, against Roussel & Coussot's.
+the film's rest by the slump's own test (the least-squares growth over the last 2 s below
+1 mm/s) beside the run's, and the film's diameter long after, against Roussel & Coussot's;
+with ``--plot``, both against time.
 
 usage: python scripts/thin_film_check.py RUN_DIR [--from S] [--until S] [--ring M] [--plot PNG]
 """
