@@ -25,7 +25,7 @@ time (``numba.pycc``), the same functions load as a plain extension module of a 
 Opt in with ``PARSPH_AOT=1``; the default is the JIT. The extension saves about 60 MB
 a rank, but its ``csr.matvec``, ``matvec3`` and ``restrict_and_dots`` run 4 to 13%
 slower in a run (45% in one set of runs at 1e6 particles) though their instructions are
-the JIT's, and Mix 1 to rest took 2.7 and 9% longer (README, Performance).
+the JIT's, and Mix 1 to rest took 2.7 and 9% longer (docs/performance-log.md).
 
 The compiled code is numba's for the same types, with the same error model, on the same
 CPU model as the JIT's, so that a run gives the same numbers either way (tested).

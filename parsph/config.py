@@ -1355,13 +1355,13 @@ def _check_slump(cfg: Any) -> str | None:
 #: 2 ms steps at 12 mm where the CFL limit allows 10 ms). With the strain rate from the
 #: viscous prediction (solver.rheology_from_prediction) the Roussel & Coussot spread of
 #: 200 Pa rests with 0.35 and 0.4 too, and Mix 1's 20 s take 536 s with 0.35 against
-#: 698 s, but its t500 moves by 4.5%, beyond the speed issue's 2% (README, Performance):
+#: 698 s, but its t500 moves by 4.5%, beyond the speed issue's 2% (docs/performance-log.md):
 #: this factor is kept for the lift, and the longer step taken after it (below)
 SLUMP_BODY_FORCE_DT = 0.25
 #: the slump's factor once the cone has stopped (solver.body_force_dt_after_lift, with the
 #: strain rate from the prediction; not the J-ring's, below): 20 ms steps at the paper's
 #: spacing after the 2 s lift (SLUMP_DT_MAX_AFTER_LIFT_S), where the CFL limit allows
-#: them. Against 0.35 and 10 ms (README, Performance, "Twice the step after the lift"):
+#: them. Against 0.35 and 10 ms (docs/performance-log.md, "Twice the step after the lift"):
 #: t500, read during the lift, does not move; Mix 2's SF 755.5 against 755.9 mm, at rest
 #: at 57.26 against 58.77 s, in 867 against 1,296 s on 2 ranks; Mix 1's 715.4 against
 #: 712.3 mm, in 674.5 against 847 s
@@ -1377,12 +1377,12 @@ SLUMP_DT_MAX_AFTER_LIFT_S = 0.02
 #: right-hand side moves the velocity by about 1e-6 m/s, a thousandth of the spread's
 #: creep. Mix 1's t500 moves by +0.7%, its spread at 20 s by -0.1%, SF by +1.4% (731.0
 #: mm at rest at 54.55 s against 720.7 mm at 46.52 s: the creep's rest time turns on
-#: small differences) (README, Performance, "Looser CG tolerances")
+#: small differences) (docs/performance-log.md, "Looser CG tolerances")
 SLUMP_CG_RTOL = 1e-6
 #: the skin of the slump's and the J-ring's neighbour lists, in spacings (parsph.verlet):
 #: after the lift the mix moves by a few hundredths of a spacing a step, so a search
 #: serves about 6 steps; the lists hold the pairs of a search every step, so the run
-#: differs by rounding alone (t500 by 1e-11) (README, Performance, "Neighbour lists
+#: differs by rounding alone (t500 by 1e-11) (docs/performance-log.md, "Neighbour lists
 #: kept over steps")
 SLUMP_NEIGHBOUR_SKIN = 0.5
 
@@ -1488,7 +1488,7 @@ def _jring_geometry() -> list[Param]:
 #: the J-ring's factor once the cone has stopped, with the general 10 ms as its longest
 #: step: the slump's 0.7 and 20 ms (SLUMP_BODY_FORCE_DT_AFTER_LIFT) made Mix 1's J-ring go
 #: unstable at 28.4 s, from a particle alone between a bar and the plate (2026-12-23,
-#: README, Performance, "Twice the step after the lift")
+#: docs/performance-log.md, "Twice the step after the lift")
 JRING_BODY_FORCE_DT_AFTER_LIFT = 0.35
 
 
@@ -1559,12 +1559,12 @@ def _lbox_geometry() -> list[Param]:
 #: 4 mm/s per 10 ms of step (lbox-mix1 at 20 mm, from its 15 s state to 25 s: a median
 #: |u| of 4.1 to 4.9 mm/s at 10 ms, 1.8 mm/s at 4 ms), a strain rate of 0.1 to 0.3/s
 #: that keeps the whole mix yielded and creeping; with 0.08 (4.1 ms at 20 mm, 3.6 ms at
-#: 15 mm) it levels out and rests (README, L-box)
+#: 15 mm) it levels out and rests (docs/slump-notes.md, L-box)
 LBOX_BODY_FORCE_DT_AFTER_LIFT = 0.08
 #: the L-box keeps its mix out of the walls (walls.keep_mix_out): at 10 mm, without it,
 #: two particles of the skin on the leg's back wall were pushed a spacing deep among the
 #: wall particles, a pocket with no free surface on which the pressure solve diverged at
-#: 38 s; with it the run rests at 32 s (README, L-box)
+#: 38 s; with it the run rests at 32 s (docs/slump-notes.md, L-box)
 LBOX_KEEP_MIX_OUT = True
 
 

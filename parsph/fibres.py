@@ -22,8 +22,8 @@ with the creeping spread yielded throughout, they sink at a rate set by the part
 spacing, where the matrix of a real mix would hold them (tau0 / (delta rho g d) is 1.8
 for such an end in Mix 2 and 0.31 for a steel fibre of 0.55 mm, above the 0.048 at which
 a yield-stress fluid holds a sphere, Beris et al. 1985); near the no-slip plate they then
-fall behind, and the outer ring of the spread is short of fibres (README, "The mix
-settles").
+fall behind, and the outer ring of the spread is short of fibres (docs/slump-notes.md,
+"The mix settles").
 
 The two ends of a fibre always live on one rank (the decomposition migrates a group by
 its midpoint), so the constraint is local and a fibre split across a slab face behaves

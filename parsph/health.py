@@ -245,8 +245,8 @@ class HealthCheck:
             if not self.keep_mix_out:
                 # the walls' pressure alone lets the mix into them, and a plate only three
                 # spacings thick can let a particle through: Mix 1's slump at 4.5 mm lost
-                # a mortar particle through its plate at 16 s (README, "How far the Bingham law
-                # lets a slump creep")
+                # a mortar particle through its plate at 16 s (docs/slump-notes.md, "How far the
+                # Bingham law lets a slump creep")
                 out.advice.append("keep the mix out of the walls (walls.keep_mix_out = true, the "
                                   "L-boxes' default): without it the walls' pressure alone holds "
                                   "the mix, and a particle can sink through a plate")

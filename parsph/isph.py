@@ -385,7 +385,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # factor of 0.5) it shears u^n at a median 0.1 to 0.5/s, which yields a plug that
     # stands exactly at its yield stress, and the spread creeps on at 8 to 10 mm/s; from
     # the prediction it comes to rest (walls keep their prescribed velocity). Not the
-    # default: it moves Mix 1's t500 by 1.3% at the same step (README, Performance); the
+    # default: it moves Mix 1's t500 by 1.3% at the same step (docs/performance-log.md); the
     # slump cases take it after the lift, with their longer step (physics_after_lift)
     u_a = v_a
     if ph.rheology_from_prediction:
@@ -433,7 +433,7 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # the viscous solve starts from the last step's prediction where it is kept: nearer
     # the new one than u^n, which carries the last projection's correction. From Mix 1's
     # 20 s state (41 steps, 2 ranks) 12.0 viscous iterations a step against 14.8, the
-    # velocities the same to 2e-9 m/s (the solve's tolerance; README, Performance)
+    # velocities the same to 2e-9 m/s (the solve's tolerance; docs/performance-log.md)
     v_star, vis_iters = (ps[PREDICTED] if ph.rheology_from_prediction else ps["v"]), 0
     for sweep in range(ph.picard_iterations):
         grad = grad_u if sweep == 0 else op.velocity_gradient(off, idx, r_ij, xa, u_a, vol_a, corr, h,
@@ -645,7 +645,7 @@ def _pressure(ps, dist, ph, dt, off, idx, r_ij, xa, vol_a, kind_a, c, coupling, 
     # not p = 0 where w falls to 0 or the normal blurs: in a late slump's thin layer that
     # jump swings a particle's pressure by 150 to 450 Pa in one step and drops the
     # particles above it in free fall for that step (the fastest particle of 51 of 66
-    # steps from Mix 1's 20 s state sat beside such a swing; README, Performance)
+    # steps from Mix 1's 20 s state sat beside such a swing; docs/performance-log.md)
     w_surf, robin = surface_rows(free, w_surf, gc_norm * ph.h, coupling, ph.surface_weight_floor)
     closed = dist.count(int(free.sum())) == 0
 

@@ -14,7 +14,7 @@ and goes through the same rules.
   (590 for the about 19,300 of Mix 2's cone), so ends that carried their own fibre's
   steel on a matrix without it would leave the simulated mix 8% (Mix 2) and 1.6% (Mix 1)
   lighter than the concrete whose spread gives tau0 below, and would sink where the
-  real mix holds its fibres (README, "The mix settles").
+  real mix holds its fibres (docs/slump-notes.md, "The mix settles").
 - **Coarse aggregate** (Mix 1: 833 kg of crushed limestone below 10 mm per m^3): a
   share 833 / 2700 = 30.9% of the particles, of kind aggregate at the limestone's
   density 2700 kg/m^3 (an assumed value; the paper gives the mass only), the others

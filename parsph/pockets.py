@@ -8,7 +8,7 @@ its own, singular, and solvable only if its right-hand side sums to zero; the CG
 diverges. It happens when the mix is pushed into a wall where no other mix reaches: in
 the L-box at 10 mm two particles of the skin on the leg's back wall, a spacing deep
 among its wall particles, formed such a pocket with the 66 walls around them, and the
-pressure CG diverged at 38 s (README, L-box). This module finds those parts, to name
+pressure CG diverged at 38 s (docs/slump-notes.md, L-box). This module finds those parts, to name
 them in the failure message; it is called only when the pressure CG has failed.
 """
 from __future__ import annotations

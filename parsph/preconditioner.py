@@ -33,7 +33,7 @@ whole; with SuperLU's LU they were about a tenth of a late slump step on two ran
 CHOLMOD's Cholesky (:class:`CoarseFactor`) takes about a third less (12.2 s against 18.8
 s for the factorisations and solves of Mix 1's first 2.5 s on one rank). Splitting them
 over the ranks (a Schur complement on the aggregates two ranks share) does not pay at
-this size: those are a quarter of E on two ranks (README, performance).
+this size: those are a quarter of E on two ranks (docs/performance-log.md).
 """
 from __future__ import annotations
 

@@ -69,7 +69,7 @@ def physics_after_lift(cfg, ph: Physics) -> Physics | None:
     body-force limit dt <= C sqrt(h/|g|) with that C, the longest step
     ``solver.dt_max_after_lift_s`` (where set), and the strain rate from the last
     viscous prediction (``solver.rheology_from_prediction``), without which a resting
-    plug creeps at the longer step (README, Performance). The lift, where the mix falls
+    plug creeps at the longer step (docs/performance-log.md). The lift, where the mix falls
     out of the cone and its t500 is read, keeps the step of ``solver.body_force_dt``."""
     case = BUILDERS[cfg.case]
     c = cfg.solver.body_force_dt_after_lift

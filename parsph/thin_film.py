@@ -18,8 +18,8 @@ everywhere, is :math:`h = \sqrt{2 \tau_0 (R - r) / (\rho g)}`, whose volume give
 (``tests/test_thin_film.py``). Between the two the layer approaches its rest slowly:
 where the wall stress exceeds tau0 by :math:`\Delta\tau`, the plug rides at about
 :math:`h \Delta\tau^2 / (2 \eta \tau_w)`, so a mix of high viscosity and low yield stress
-still creeps by the rest test's 1 mm/s with its stress well above tau0 (README, "How far
-the Bingham law lets a slump creep").
+still creeps by the rest test's 1 mm/s with its stress well above tau0 (docs/slump-notes.md,
+"How far the Bingham law lets a slump creep").
 
 Finite volumes on rings of width ``dr`` from the axis, the flux at the faces from the
 mean height and the slope across each, explicit steps of a fifth of the diffusive limit

@@ -23,7 +23,7 @@ steps, s/2 >= MIN_STEPS |u|max dt; otherwise it searches 2h as without the lists
 (and migrates). Measured on one core on a jittered lattice (125,000 points, a dense
 block), a search of 2h + 0.5 dx took 1.6 times one of 2h and the filter 0.6 of one,
 so there the lists break even after about 3 steps; in the thin late spread of a slump
-the filter costs about a fifth of a plain step's search (README, Performance). During
+the filter costs about a fifth of a plain step's search (docs/performance-log.md). During
 the slump's lift a particle crosses a quarter of a spacing a step, and the step is the
 plain one.
 """
@@ -37,7 +37,7 @@ from .operators import row_norms
 #: In a late slump's thin layer the filter costs about a fifth of a plain search, so
 #: there 2 steps pay for the wider search; from Mix 1's 20 s state to 24 s on 2 ranks
 #: (201 steps) 25 searches against 61 with 4, the neighbour phase 4.1 to 5.0 s
-#: against 5.3 to 6.3 s (README, Performance)
+#: against 5.3 to 6.3 s (docs/performance-log.md)
 MIN_STEPS = 2
 
 

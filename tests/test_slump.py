@@ -212,8 +212,8 @@ def test_huppert_radius_solves_the_lubrication_equation():
 def test_a_run_leaves_the_heavy_scipy_modules_unimported(tmp_path):
     """A slump run to its metrics (fibre rings, orientation, chi-square p values) in a
     fresh interpreter imports neither scipy.stats nor scipy.sparse: with them a slump's
-    peak memory was 24 MB a rank higher, and every rank's start 0.2 s longer (README,
-    Performance)."""
+    peak memory was 24 MB a rank higher, and every rank's start 0.2 s longer
+    (docs/performance-log.md)."""
     import sys
 
     from mpirun import run_command

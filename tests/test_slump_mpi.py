@@ -166,7 +166,7 @@ def test_roussel_coussot_spread_comes_to_rest_at_paper_resolution(tmp_path):
     half a spacing beyond every free-surface particle, 4.04 s and -3.0%. The share (the
     volume under each dx x dx cell's highest particle plus half a spacing) is a gauge of
     the surface's order as much as of the volume: it reads 0.90 to 1.11 for one spread
-    depending on the cells' size (README). Before the incremental projection this spread
+    depending on the cells' size (docs/slump-notes.md). Before the incremental projection this spread
     crept by 5 mm/s at 5 s."""
     out = tmp_path / "rc-paper"
     run_mpi("run_case.py", 2, out, "slump-bingham", "--end-time", "5",

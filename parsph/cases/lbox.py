@@ -56,7 +56,7 @@ REST_RATE_M_S = 1e-3
 #: about a millimetre whenever a particle at the top of a column moves, so the rest test
 #: fits a rate over 2 s. A range over 0.5 s (the test before) found a quiet half second
 #: at 15 mm while H1 still fell by 4 mm/s (lbox-mix1, 14.5 to 16.5 s), and at 10 ms
-#: steps never any (README, L-box)
+#: steps never any (docs/slump-notes.md, L-box)
 REST_WINDOW_S = 2.0
 #: ... and each may not range over more than this within it (m): a particle at the top
 #: of one of H1's ten columns at 20 mm moves it by 2 mm; a swing by 10 to 25 mm and back

@@ -161,7 +161,7 @@ def profile_volume(ps, dist, cfg) -> float:
     """The volume under the top of the mix, m^3: over each dx x dx cell of the plate
     that holds mix, the height of its highest particle plus half a spacing. On the
     filled lattice it is the particles' volume; a layer whose particles have crowded
-    together (a thin spread compresses, README) holds less. It needs no full kernel
+    together (a thin spread compresses, docs/slump-notes.md) holds less. It needs no full kernel
     support, unlike ``volume_drift``, and so gauges a spread two particles thick."""
     dx = cfg.spacing_m
     _, top = column_tops(ps["x"][ps["kind"] != WALL], dx, dist)
