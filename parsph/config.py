@@ -386,7 +386,7 @@ SCHEMA: tuple[Param, ...] = (
     Param("solver.rheology_from_prediction", bool, False, "",
           "the apparent viscosity from the strain rate of the last step's viscous prediction "
           "instead of its projected velocity, whose particle-scale noise yields a resting plug "
-          "(experimental: README, Performance)"),
+          "(experimental: docs/performance-log.md)"),
     Param("solver.neighbour_skin", float, 0.0, "",
           "skin of the neighbour lists, in particle spacings: the lists are searched at "
           "2h plus the skin and kept until a particle has moved by half of it (Verlet "
@@ -412,7 +412,7 @@ SCHEMA: tuple[Param, ...] = (
           "what an end particle weighs: 'fibre', the matrix particle it replaces plus half "
           "the fibre's excess steel (the design's, for a fluid density without the steel); "
           "'matrix', that particle alone (the concrete cases', whose density carries all "
-          "the fibres' steel already: README, \"The mix settles\")",
+          "the fibres' steel already: docs/slump-notes.md, \"The mix settles\")",
           choices=("fibre", "matrix")),
     Param("fibres.volume_fraction", float, 0.0, "",
           "fibre volume fraction Vf; the seed's count is round(Vf x fluid particles)",
