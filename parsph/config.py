@@ -402,8 +402,8 @@ SCHEMA: tuple[Param, ...] = (
     Param("walls.slip", bool, False, "", "free-slip walls instead of no-slip"),
     Param("walls.keep_mix_out", bool, False, "",
           "a matrix particle (mix, aggregate) that a step takes into a wall's lattice cell is "
-          "put back on the wall's surface, as a fibre end is (on for the L-boxes; elsewhere "
-          "experimental: README)"),
+          "put back on the wall's surface, as a fibre end is (on for the seed mixes' slump, "
+          "J-ring and L-box)"),
     Param("fibres.length_m", float, 0.03, "m", "fibre length L0", min=0.0, min_inclusive=False),
     Param("fibres.diameter_m", float, 0.00055, "m", "fibre diameter d_f", min=0.0, min_inclusive=False),
     Param("fibres.density_kg_m3", float, 7850.0, "kg/m^3", "density of the fibre steel",
@@ -1385,6 +1385,13 @@ SLUMP_CG_RTOL = 1e-6
 #: differs by rounding alone (t500 by 1e-11) (docs/performance-log.md, "Neighbour lists
 #: kept over steps")
 SLUMP_NEIGHBOUR_SKIN = 0.5
+#: the slump and the J-ring keep their mix out of the walls (walls.keep_mix_out), as the
+#: L-box does: without it, Mix 1's slump at 4.5 mm lost a mortar particle through its
+#: three-layer plate at 16 s and stopped; with it the same run rests at 710.5 mm. At the
+#: paper's spacing it moves Mix 1's SF by +0.4% (709.6 against 706.7 mm) and t500 by
+#: +2.5%, Mix 2's by -0.7% and +1.8%, and takes Mix 1's J-ring from -12.0% of volume
+#: drift to -7.3% (docs/slump-notes.md, "The mix kept out of the walls")
+SLUMP_KEEP_MIX_OUT = True
 
 
 def _slump_geometry() -> list[Param]:
@@ -1422,7 +1429,7 @@ def _slump_mix(name: str):
          "solver.body_force_dt_after_lift": SLUMP_BODY_FORCE_DT_AFTER_LIFT,
          "solver.dt_max_after_lift_s": SLUMP_DT_MAX_AFTER_LIFT_S,
          "solver.pressure_rtol": SLUMP_CG_RTOL, "solver.viscous_rtol": SLUMP_CG_RTOL,
-         "solver.neighbour_skin": SLUMP_NEIGHBOUR_SKIN},
+         "solver.neighbour_skin": SLUMP_NEIGHBOUR_SKIN, "walls.keep_mix_out": SLUMP_KEEP_MIX_OUT},
         check=_check_slump,
         fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
     )

@@ -253,8 +253,11 @@ def test_the_physics_after_a_lift():
         assert after.body_force_dt == 0.08 and after.rheology_from_prediction
         assert after.dt_max == physics_from_config(cfg).dt_max
         assert cfg.walls.keep_mix_out and after.keep_mix_out
-    assert not load_config("slump-mix1").walls.keep_mix_out
-    assert not load_config("jring-mix2").walls.keep_mix_out
+    # the seed mixes' slumps and J-rings keep their mix out too; the verification cases do not
+    for case in ("slump-mix1", "slump-mix2", "jring-mix1", "jring-mix2"):
+        assert load_config(case).walls.keep_mix_out, case
+    for case in ("slump-bingham", "hydrostatic", "dam-break"):
+        assert not load_config(case).walls.keep_mix_out, case
     cfg = load_config("slump-mix1", [])
     ph = physics_from_config(cfg)
     after = physics_after_lift(cfg, ph)
