@@ -21,6 +21,7 @@ import shutil
 import subprocess
 import sys
 import types
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -385,6 +386,17 @@ def test_estimate_matches_the_builder(case, sets):
     x = fields["x"][fields["kind"] != WALL]
     extent = x.max(axis=0) - x.min(axis=0) + cfg.spacing_m
     np.testing.assert_allclose(est.fluid_extent_m, extent, rtol=0.1)
+
+
+@pytest.mark.parametrize("case", sorted(BUILDERS))
+def test_estimate_of_a_spacing_far_too_fine_is_capped_without_a_warning(case):
+    """A spacing of 1e-160 m: every count overflows a double; the estimate caps it (the
+    preflight then refuses the run) and prints no RuntimeWarning on the way."""
+    cfg = load_config(case, spacing=1e-160)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        est = BUILDERS[case].estimate(cfg)
+    assert est.fluid >= 1e29 and 0 <= est.wall <= 1e31
 
 
 def test_planned_snapshots_and_bytes_against_a_real_run(real_run):

@@ -112,11 +112,13 @@ def estimate(cfg) -> Estimate:
     R1^2) / 3, the plate pi Rp^2 x 3 dx, the cone's shell pi (R0 + R1) x slant x 3 dx."""
     dx, g = cfg.spacing_m, cfg.geometry
     R0, R1, H, s = _frustum(g)
-    # one division at a time: dx^3 of a spacing far too fine to run underflows to 0
-    fluid = np.pi * H * (R0 * R0 + R0 * R1 + R1 * R1) / 3 / dx / dx / dx
-    wall = np.pi * (g.plate_diameter_m / 2) ** 2 * WALL_LAYERS / dx / dx
-    if g.lift_time_s > 0:
-        wall += np.pi * (R0 + R1) * np.hypot(H, R0 - R1) * WALL_LAYERS / dx / dx
+    # one division at a time: dx^3 of a spacing far too fine to run underflows to 0; the
+    # counts of such a spacing overflow to inf, which the cap below takes as it is
+    with np.errstate(over="ignore"):
+        fluid = np.pi * H * (R0 * R0 + R0 * R1 + R1 * R1) / 3 / dx / dx / dx
+        wall = np.pi * (g.plate_diameter_m / 2) ** 2 * WALL_LAYERS / dx / dx
+        if g.lift_time_s > 0:
+            wall += np.pi * (R0 + R1) * np.hypot(H, R0 - R1) * WALL_LAYERS / dx / dx
     big = 1e30
     return Estimate(int(min(fluid, big)), int(min(wall, big)), (2 * R0, 2 * R0, H))
 
