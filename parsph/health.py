@@ -228,8 +228,8 @@ class HealthCheck:
             if cg_failure is not None and cg_failure.pockets:
                 out.problems.append(cg_failure.pockets)
                 out.advice.append("keep the mix out of the walls (walls.keep_mix_out = true, the "
-                                  "L-boxes' default), or take a smaller time step (solver.cfl, "
-                                  "solver.dt_max_s, solver.dt_max_after_lift_s, "
+                                  "default of the seed mixes' cases), or take a smaller time "
+                                  "step (solver.cfl, solver.dt_max_s, solver.dt_max_after_lift_s, "
                                   "solver.body_force_dt_after_lift)")
             else:
                 out.advice.append(f"raise solver.cg_maxiter, loosen solver.{solver}_rtol, or take a "
@@ -248,8 +248,9 @@ class HealthCheck:
                 # a mortar particle through its plate at 16 s (docs/slump-notes.md, "How far the
                 # Bingham law lets a slump creep")
                 out.advice.append("keep the mix out of the walls (walls.keep_mix_out = true, the "
-                                  "L-boxes' default): without it the walls' pressure alone holds "
-                                  "the mix, and a particle can sink through a plate")
+                                  "default of the seed mixes' cases): without it the walls' "
+                                  "pressure alone holds the mix, and a particle can sink through "
+                                  "a plate")
             bad["escaped"] = ps.ids[self._escaped(ps["x"], ps["kind"])]
         if not out.length_error <= FIBRE_LENGTH_TOLERANCE:
             out.problems.append(f"a fibre is off its length L0 = {self.fibre_length:.4g} m by "
