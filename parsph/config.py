@@ -1385,13 +1385,17 @@ SLUMP_CG_RTOL = 1e-6
 #: differs by rounding alone (t500 by 1e-11) (docs/performance-log.md, "Neighbour lists
 #: kept over steps")
 SLUMP_NEIGHBOUR_SKIN = 0.5
-#: the slump and the J-ring keep their mix out of the walls (walls.keep_mix_out), as the
-#: L-box does: without it, Mix 1's slump at 4.5 mm lost a mortar particle through its
-#: three-layer plate at 16 s and stopped; with it the same run rests at 710.5 mm. At the
-#: paper's spacing it moves Mix 1's SF by +0.4% (709.6 against 706.7 mm) and t500 by
-#: +2.5%, Mix 2's by -0.7% and +1.8%, and takes Mix 1's J-ring from -12.0% of volume
-#: drift to -7.3% (docs/slump-notes.md, "The mix kept out of the walls")
-SLUMP_KEEP_MIX_OUT = True
+#: the seed mixes' slumps, J-rings and L-boxes keep their mix out of the walls
+#: (walls.keep_mix_out). The walls' pressure alone lets a thin layer's mix into them:
+#: without it, Mix 1's slump at 4.5 mm lost a mortar particle through its three-layer
+#: plate at 16 s and stopped (with it the same run rests at 710.5 mm), and in the L-box at
+#: 10 mm two particles of the skin on the leg's back wall were pushed a spacing deep among
+#: the wall particles, a pocket with no free surface on which the pressure solve diverged
+#: at 38 s (with it the run rests at 32 s). At the paper's spacing it moves Mix 1's SF by
+#: +0.4% (709.6 against 706.7 mm) and t500 by +2.5%, Mix 2's by -0.7% and +1.8%, and
+#: takes Mix 1's J-ring from -12.0% of volume drift to -7.3% (docs/slump-notes.md, "The
+#: mix kept out of the walls" and L-box)
+MIX_KEEP_MIX_OUT = True
 
 
 def _slump_geometry() -> list[Param]:
@@ -1429,7 +1433,7 @@ def _slump_mix(name: str):
          "solver.body_force_dt_after_lift": SLUMP_BODY_FORCE_DT_AFTER_LIFT,
          "solver.dt_max_after_lift_s": SLUMP_DT_MAX_AFTER_LIFT_S,
          "solver.pressure_rtol": SLUMP_CG_RTOL, "solver.viscous_rtol": SLUMP_CG_RTOL,
-         "solver.neighbour_skin": SLUMP_NEIGHBOUR_SKIN, "walls.keep_mix_out": SLUMP_KEEP_MIX_OUT},
+         "solver.neighbour_skin": SLUMP_NEIGHBOUR_SKIN, "walls.keep_mix_out": MIX_KEEP_MIX_OUT},
         check=_check_slump,
         fibre_room=_geometry_room("cone_top_diameter_m", "cone_height_m"),
     )
@@ -1568,11 +1572,6 @@ def _lbox_geometry() -> list[Param]:
 #: that keeps the whole mix yielded and creeping; with 0.08 (4.1 ms at 20 mm, 3.6 ms at
 #: 15 mm) it levels out and rests (docs/slump-notes.md, L-box)
 LBOX_BODY_FORCE_DT_AFTER_LIFT = 0.08
-#: the L-box keeps its mix out of the walls (walls.keep_mix_out): at 10 mm, without it,
-#: two particles of the skin on the leg's back wall were pushed a spacing deep among the
-#: wall particles, a pocket with no free surface on which the pressure solve diverged at
-#: 38 s; with it the run rests at 32 s (docs/slump-notes.md, L-box)
-LBOX_KEEP_MIX_OUT = True
 
 
 def _lbox_mix(name: str):
@@ -1589,7 +1588,7 @@ def _lbox_mix(name: str):
          # 40 s, for the run stops itself at rest (at 15 mm: 17 s for both mixes, 32 s for Mix 1 at 10 mm)
          "spacing_m": 0.00615, "end_time_s": 40.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT,
          "solver.body_force_dt_after_lift": LBOX_BODY_FORCE_DT_AFTER_LIFT,
-         "walls.keep_mix_out": LBOX_KEEP_MIX_OUT},
+         "walls.keep_mix_out": MIX_KEEP_MIX_OUT},
         check=_check_lbox,
         fibre_room=_geometry_room("leg_length_m", "width_m", "leg_height_m"),
     )

@@ -40,6 +40,10 @@ FIBRE_LENGTH_TOLERANCE = 1e-6
 #: the total mass may move by rounding only (the order of the sum changes as particles
 #: migrate): about 1e-16 per particle
 MASS_TOLERANCE = 1e-10
+#: the advice where the mix went into a wall (a pocket of the pressure system, or a
+#: particle out through a plate)
+KEEP_MIX_OUT_ADVICE = ("keep the mix out of the walls (walls.keep_mix_out = true, the default of "
+                       "the seed mixes' cases)")
 #: offending ids shown per check and rank in a failure message
 IDS_SHOWN = 5
 
@@ -227,9 +231,8 @@ class HealthCheck:
                                 f"{self.cg_maxiter})")
             if cg_failure is not None and cg_failure.pockets:
                 out.problems.append(cg_failure.pockets)
-                out.advice.append("keep the mix out of the walls (walls.keep_mix_out = true, the "
-                                  "default of the seed mixes' cases), or take a smaller time "
-                                  "step (solver.cfl, solver.dt_max_s, solver.dt_max_after_lift_s, "
+                out.advice.append(f"{KEEP_MIX_OUT_ADVICE}, or take a smaller time step "
+                                  "(solver.cfl, solver.dt_max_s, solver.dt_max_after_lift_s, "
                                   "solver.body_force_dt_after_lift)")
             else:
                 out.advice.append(f"raise solver.cg_maxiter, loosen solver.{solver}_rtol, or take a "
@@ -247,10 +250,8 @@ class HealthCheck:
                 # spacings thick can let a particle through: Mix 1's slump at 4.5 mm lost
                 # a mortar particle through its plate at 16 s (docs/slump-notes.md, "How far the
                 # Bingham law lets a slump creep")
-                out.advice.append("keep the mix out of the walls (walls.keep_mix_out = true, the "
-                                  "default of the seed mixes' cases): without it the walls' "
-                                  "pressure alone holds the mix, and a particle can sink through "
-                                  "a plate")
+                out.advice.append(f"{KEEP_MIX_OUT_ADVICE}: without it the walls' pressure alone "
+                                  "holds the mix, and a particle can sink through a plate")
             bad["escaped"] = ps.ids[self._escaped(ps["x"], ps["kind"])]
         if not out.length_error <= FIBRE_LENGTH_TOLERANCE:
             out.problems.append(f"a fibre is off its length L0 = {self.fibre_length:.4g} m by "

@@ -23,6 +23,7 @@ from parsph import thin_film
 from parsph.cases.slump import REST_RATE_M_S, REST_WINDOW_S, fitted_growth
 from parsph.kinds import WALL
 from parsph.mixes import spread_radius
+from parsph.snapshots import read_snapshot, snapshot_files
 
 
 def rest(t: np.ndarray, d: np.ndarray) -> tuple[float, float] | None:
@@ -46,17 +47,17 @@ def main(argv=None) -> int:
         sys.exit(f"thin_film_check: no summary.json in {a.run} (a run that has not finished has "
                  f"none: its spread history is written at the end)")
     summary = json.loads((a.run / "summary.json").read_text())
-    snaps = sorted((a.run / "snapshots").glob("snapshot_*.h5"))
+    snaps = snapshot_files(a.run)
     if not snaps:
         sys.exit(f"thin_film_check: no snapshots in {a.run / 'snapshots'}")
     times = []
     for p in snaps:
         with h5py.File(p, "r") as f:
             times.append(float(f.attrs["time_s"]))
-    with h5py.File(snaps[int(np.argmin(np.abs(np.array(times) - a.start)))], "r") as f:
-        t0, dx = float(f.attrs["time_s"]), float(f.attrs["spacing_m"])
-        cfg = tomllib.loads(f.attrs["config"])
-        x, kind = f["x"][:], f["kind"][:]
+    snap = read_snapshot(snaps[int(np.argmin(np.abs(np.array(times) - a.start)))])
+    t0, dx = float(snap["attrs"]["time_s"]), float(snap["attrs"]["spacing_m"])
+    cfg = tomllib.loads(snap["attrs"]["config"])
+    x, kind = snap["x"], snap["kind"]
     fluid = cfg["fluid"]
     rho, eta, tau0 = fluid["density_kg_m3"], fluid["viscosity_pa_s"], fluid["yield_stress_pa"]
     g = float(np.linalg.norm(cfg.get("gravity_m_s2", [0.0, 0.0, -9.81])))
@@ -84,13 +85,15 @@ def main(argv=None) -> int:
     print(f"film at t = {film.t_s[-1]:.1f} s: diameter {2e3 * film.front_m[-1]:.1f} mm ({state}); "
           f"Roussel & Coussot: {2e3 * spread_radius(tau0, rho, volume, g):.1f} mm")
     if a.plot:
-        plot(a.plot, summary, sph, film, 2.0 * spread_radius(tau0, rho, volume, g), t0)
+        plot(a.plot, summary, sph, film, at, 2.0 * spread_radius(tau0, rho, volume, g), t0)
         print(f"plot: {a.plot}")
     return 0
 
 
-def plot(path: Path, summary: dict, sph: np.ndarray, film: thin_film.FilmSpread, rc_d: float, t0: float):
-    """Both mean diameters against time, mm, with the lab's SF and Roussel & Coussot's."""
+def plot(path: Path, summary: dict, sph: np.ndarray, film: thin_film.FilmSpread,
+         at: tuple[float, float] | None, rc_d: float, t0: float):
+    """Both mean diameters against time, mm, with the lab's SF, Roussel & Coussot's and
+    the film's rest ``at`` (time, diameter) where it has one."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(7, 4.2), dpi=120)
@@ -109,7 +112,6 @@ def plot(path: Path, summary: dict, sph: np.ndarray, film: thin_film.FilmSpread,
     if summary.get("at_rest"):
         ax.plot([summary["time_to_rest_s"]], [1e3 * summary["final_spread_m"]], "o", color="C0",
                 label="SPH at rest (1 mm/s over 2 s)")
-    at = rest(film.t_s, 2.0 * film.front_m)
     if at:
         ax.plot([at[0]], [1e3 * at[1]], "o", color="C1", label="film at rest by the same test")
     ax.set_xlabel("time from the start of the lift [s]")

@@ -107,10 +107,13 @@ def test_the_check_script_spreads_a_runs_profile(tmp_path, capsys):
     plate = np.array([[0.0, 0.0, -0.005]])
     (tmp_path / "snapshots").mkdir()
     config = 'case = "slump-bingham"\n[fluid]\ndensity_kg_m3 = 2300.0\nviscosity_pa_s = 40.0\nyield_stress_pa = 30.0\n'
+    n = len(pts) + 1
     with h5py.File(tmp_path / "snapshots" / "snapshot_000000.h5", "w") as f:
         f["x"] = np.concatenate([pts, plate])
+        f["v"] = np.zeros((n, 3))
         f["kind"] = np.array([0] * len(pts) + [1], np.int8)
-        f.attrs.update({"time_s": 10.0, "spacing_m": dx, "config": config})
+        f["id"] = np.arange(n)
+        f.attrs.update({"time_s": 10.0, "step": 100, "particles": n, "spacing_m": dx, "config": config})
     hist = [[10.0, 0.4], [20.0, 0.4]]
     (tmp_path / "summary.json").write_text(json.dumps(
         {"case": "slump-bingham", "spread_history": hist, "at_rest": True, "time_to_rest_s": 20.0,
