@@ -176,6 +176,42 @@ def test_lbox_window_heights_are_the_means_and_ranges_over_the_rest_window():
     assert w["passing_ratio_window_mean"] == pytest.approx(0.061 / w["h1_window_mean_m"], rel=1e-12)
 
 
+def test_lbox_depth_is_the_median_top_of_the_mass_over_the_columns():
+    """H1 behind the gate over a mass ten layers deep: a skin up the two side walls that
+    joins the mass (to 0.3 m), two columns with a gap of 1.8 spacings left in the mass
+    by the particles' disorder, one column cut at its third layer by a gap of 2.5
+    spacings, and a skin above the whole mass beyond a gap of 3 spacings. The columns'
+    tops: 15 at 0.10 m, two at 0.108 m, one at 0.03 m and two at 0.30 m, whose median is
+    the mass's depth, 0.10 m, and whose mean would be 0.117 m."""
+    from decomposition import Box
+    from parsph.cases import lbox
+    from parsph.kinds import FLUID
+    dx = 0.01
+    cfg = load_config("lbox-mix1", [], spacing=dx)
+    n = int(round(cfg.geometry.width_m / dx))
+    assert lbox.GAP_LAYERS == 2.0 and n == 20
+    pts = []
+    for c in range(n):
+        y = (c + 0.5) * dx
+        z = list((np.arange(10) + 0.5) * dx)
+        if c in (0, n - 1):
+            z += list((np.arange(10, 30) + 0.5) * dx)
+        elif c in (5, 11):
+            z = [zi + (0.8 * dx if zi > 0.05 else 0.0) for zi in z]
+        elif c == 8:
+            z = z[:3] + [zi + 1.5 * dx for zi in z[3:]]
+        if c not in (0, n - 1):
+            z.append(z[-1] + 3.01 * dx)
+        for x in (-1.5 * dx, -0.5 * dx):
+            pts += [(x, y, zi) for zi in z]
+    x = np.array(pts)
+    ps = {"x": x, "kind": np.full(len(x), FLUID, np.int8)}
+    dist = Distributor(Box((-1, -1, -1), (1, 1, 1)), comm=MPI.COMM_SELF)
+    assert lbox.depth_m(ps, dist, cfg, -2 * dx, 0.0) == pytest.approx(0.10, abs=1e-12)
+    # no mix in the band: every column counts 0
+    assert lbox.depth_m(ps, dist, cfg, 0.0, 2 * dx) == 0.0
+
+
 def test_huppert_radius_solves_the_lubrication_equation():
     """viscous_spread_radius's R(t) with the profile h = (4 Omega / (3 pi R^2))
     (1 - r^2/R^2)^(1/3) keeps the volume Omega and solves the thin-layer equation

@@ -49,8 +49,11 @@ WALL_LAYERS = 3
 FLOOR_LAYERS = 2
 #: H1 and H2 are read over this many spacings along x (behind the gate, at the far end)
 HEIGHT_BAND_LAYERS = 2
-#: a gap in a column of the mix wider than this many spacings ends the mass below it
-GAP_LAYERS = 1.5
+#: a gap in a column of the mix wider than this many spacings ends the mass below it. A
+#: column is one spacing across and two along x, two particles a layer: at 6.15 mm, 1.5
+#: spacings cut five of 33 columns of the leg's resting mix at 3 to 17 mm (a gap left by
+#: the disorder of the particles), 2 spacings cut one (lbox-mix1, 21.5 s)
+GAP_LAYERS = 2.0
 REST_RATE_M_S = 1e-3
 #: the rest test's window: H1 and H2, means over ten to twenty lattice columns, step by
 #: about a millimetre whenever a particle at the top of a column moves, so the rest test
@@ -235,8 +238,12 @@ def depth_m(ps, dist, cfg, x_lo: float, x_hi: float) -> float:
     """The depth of the mix over x_lo < x < x_hi: in each lattice column across the
     width, the top of the mass that stands on the floor (from the lowest particle up to
     the first gap of more than GAP_LAYERS spacings, plus half a spacing: a skin left on
-    the leg's walls above does not count), averaged over the columns (an empty column
-    counts 0), m."""
+    the leg's walls above does not count), and the median over the columns (an empty
+    column counts 0), m. The median, as EN 12350-10 reads the depth at points across the
+    width away from the walls: a skin on a side wall joins its column's mass, and the
+    mean over the columns swung with it by 30 mm from one second to the next while the
+    mass stood still (lbox-mix1 at 6.15 mm: the mean 63 to 99 mm, the median 78 to 79 mm
+    from 13 to 21.5 s, docs/slump-notes.md)."""
     dx, W = cfg.spacing_m, cfg.geometry.width_m
     mix = ps["kind"] != WALL
     x = ps["x"][mix]
@@ -249,7 +256,7 @@ def depth_m(ps, dist, cfg, x_lo: float, x_hi: float) -> float:
         gap = np.flatnonzero(np.diff(z) > GAP_LAYERS * dx)
         top = z[gap[0]] if len(gap) else z[-1]
         tops[c] = top + 0.5 * dx if top > 0 else 0.0
-    return float(tops.mean())
+    return float(np.median(tops))
 
 
 def heights(ps, dist, cfg) -> tuple[float, float]:
