@@ -22,9 +22,9 @@ free-slip walls (smooth steel), and so is the gate; the box's walls follow
 Metrics (EN 12350-10): the front, the largest x of the mix within ``FLOOR_LAYERS``
 spacings of the trough's floor plus half a spacing, measured from the gate (x = 0);
 t200 and t400, the times from the start of the lift until the front reaches 200 and
-400 mm; H1, the depth of the mix just behind the gate (the mean over the width of the
-top of the mix over -2 dx < x < 0), H2 the same at the far end of the trough
-(L - 2 dx < x < L), and the passing ratio PL = H2 / H1, at the end and as the means
+400 mm; H1, the depth of the mix just behind the gate (the median over the width of
+the top of the mix over -2 dx < x < 0, :func:`depth_m`), H2 the same at the far end of
+the trough (L - 2 dx < x < L), and the passing ratio PL = H2 / H1, at the end and as the means
 over the last REST_WINDOW_S (:func:`window_heights`); the mix is at rest once, over the
 last REST_WINDOW_S after the lift, each of the front, H1 and H2 changes by less than
 1 mm/s (its least-squares rate over the window) and stays within REST_RANGE_M (its
@@ -55,7 +55,7 @@ HEIGHT_BAND_LAYERS = 2
 #: the disorder of the particles), 2 spacings cut one (lbox-mix1, 21.5 s)
 GAP_LAYERS = 2.0
 REST_RATE_M_S = 1e-3
-#: the rest test's window: H1 and H2, means over ten to twenty lattice columns, step by
+#: the rest test's window: H1 and H2, medians over 13 to 33 lattice columns, step by
 #: about a millimetre whenever a particle at the top of a column moves, so the rest test
 #: fits a rate over 2 s. A range over 0.5 s (the test before) found a quiet half second
 #: at 15 mm while H1 still fell by 4 mm/s (lbox-mix1, 14.5 to 16.5 s), and at 10 ms
