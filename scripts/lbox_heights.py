@@ -35,15 +35,7 @@ def mean_depth_m(x, dx: float, width: float, x_lo: float, x_hi: float) -> float:
     mean over the columns of the top of each column's mass (ended at a gap of 1.5
     spacings), m."""
     band = x[(x[:, 0] > x_lo) & (x[:, 0] < x_hi)][:, 1:]
-    n = max(int(round(width / dx)), 1)
-    col = np.clip(np.floor(band[:, 0] / width * n).astype(np.int64), 0, n - 1)
-    tops = np.zeros(n)
-    for c in range(n):
-        z = np.sort(np.concatenate([[0.0], band[col == c, 1]]))
-        gap = np.flatnonzero(np.diff(z) > OLD_GAP_LAYERS * dx)
-        top = z[gap[0]] if len(gap) else z[-1]
-        tops[c] = top + 0.5 * dx if top > 0 else 0.0
-    return float(tops.mean())
+    return float(lbox.column_tops_m(band, dx, width, OLD_GAP_LAYERS).mean())
 
 
 def series(run: Path):

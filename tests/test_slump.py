@@ -208,6 +208,9 @@ def test_lbox_depth_is_the_median_top_of_the_mass_over_the_columns():
     ps = {"x": x, "kind": np.full(len(x), FLUID, np.int8)}
     dist = Distributor(Box((-1, -1, -1), (1, 1, 1)), comm=MPI.COMM_SELF)
     assert lbox.depth_m(ps, dist, cfg, -2 * dx, 0.0) == pytest.approx(0.10, abs=1e-12)
+    tops = lbox.column_tops_m(x[:, 1:], dx, cfg.geometry.width_m)
+    assert sorted(np.round(tops, 9)) == [0.03] + [0.10] * 15 + [0.108] * 2 + [0.30] * 2
+    assert tops.mean() == pytest.approx(0.1173, abs=1e-12)
     # no mix in the band: every column counts 0
     assert lbox.depth_m(ps, dist, cfg, 0.0, 2 * dx) == 0.0
 

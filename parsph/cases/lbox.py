@@ -248,15 +248,23 @@ def depth_m(ps, dist, cfg, x_lo: float, x_hi: float) -> float:
     mix = ps["kind"] != WALL
     x = ps["x"][mix]
     band = dist.concatenate(x[(x[:, 0] > x_lo) & (x[:, 0] < x_hi)][:, 1:])
-    n = max(int(round(W / dx)), 1)
-    col = np.clip(np.floor(band[:, 0] / W * n).astype(np.int64), 0, n - 1)
+    return float(np.median(column_tops_m(band, dx, W)))
+
+
+def column_tops_m(band, dx: float, width: float, gap_layers: float = GAP_LAYERS) -> np.ndarray:
+    """The top of the mass standing on the floor in each lattice column (one spacing
+    across the width) of the (y, z) points ``band``: from the lowest point up to the
+    first gap of more than ``gap_layers`` spacings, plus half a spacing; 0 for an empty
+    column, m."""
+    n = max(int(round(width / dx)), 1)
+    col = np.clip(np.floor(band[:, 0] / width * n).astype(np.int64), 0, n - 1)
     tops = np.zeros(n)
     for c in range(n):
         z = np.sort(np.concatenate([[0.0], band[col == c, 1]]))
-        gap = np.flatnonzero(np.diff(z) > GAP_LAYERS * dx)
+        gap = np.flatnonzero(np.diff(z) > gap_layers * dx)
         top = z[gap[0]] if len(gap) else z[-1]
         tops[c] = top + 0.5 * dx if top > 0 else 0.0
-    return float(np.median(tops))
+    return tops
 
 
 def heights(ps, dist, cfg) -> tuple[float, float]:
