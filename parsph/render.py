@@ -6,7 +6,8 @@ Writes into ``DIR/pictures``:
 - ``side_pressure.png``: the last snapshot seen from the side (looking along +y),
   coloured by the pressure;
 - ``fibres.png`` (runs with fibres): the fibres as lines coloured by their angle to the
-  flow direction, 0 deg along it, 90 deg across, over the fluid in light grey;
+  flow direction, 0 deg along it, 90 deg across, over the fluid in light grey, framed on
+  the fluid (:func:`concrete_bounds`);
 - ``flow.gif``: every snapshot (at most :data:`MAX_FRAMES`, evenly chosen) from the side,
   coloured by speed on one colour scale for the whole run (frames assembled with Pillow,
   which matplotlib already brings: no video encoder needed);
@@ -96,13 +97,38 @@ def _add_scene(pv, plotter, snap: dict, field: str, title: str, clim=None, cmap=
                      scalar_bar_args={"title": title, "color": "black", "vertical": True})
 
 
+def _frame(plotter, bounds):
+    """Point the camera, along its present direction, at the centre of ``bounds``
+    (xmin, xmax, ..., zmax) from the distance at which their bounding sphere fills the
+    view angle. Set by hand: ``reset_camera(bounds=...)`` left the camera where the
+    whole scene had put it (pyvista 0.49)."""
+    cam = plotter.camera
+    b = np.asarray(bounds, dtype=float).reshape(3, 2)
+    centre = b.mean(axis=1)
+    radius = max(0.5 * float(np.linalg.norm(b[:, 1] - b[:, 0])), 1e-9)
+    direction = np.asarray(cam.position) - np.asarray(cam.focal_point)
+    direction /= np.linalg.norm(direction)
+    distance = radius / np.sin(0.5 * np.radians(cam.view_angle))
+    cam.focal_point = tuple(centre)
+    cam.position = tuple(centre + distance * direction)
+    plotter.renderer.ResetCameraClippingRange()
+
+
 def _shot(plotter, view: str, path: Path | None, bounds=None):
     getattr(plotter, view)()
     if bounds is not None:
-        plotter.reset_camera(bounds=bounds)
+        _frame(plotter, bounds)
     plotter.camera.zoom(1.1)
     img = plotter.screenshot(str(path) if path else None, return_img=True)
     return img
+
+
+def concrete_bounds(x: np.ndarray, margin: float = 0.05) -> np.ndarray:
+    """(xmin, xmax, ymin, ymax, zmin, zmax) of the points ``x`` (m), widened on every
+    side by ``margin`` of their largest extent, the camera's frame."""
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    pad = margin * float(np.max(hi - lo))
+    return np.column_stack([lo - pad, hi + pad]).ravel()
 
 
 def render_snapshot(snap: dict, out: Path, flow=None) -> list[Path]:
@@ -135,7 +161,9 @@ def render_snapshot(snap: dict, out: Path, flow=None) -> list[Path]:
         p.add_mesh(pv.PolyData(x[fluid]), color="lightgrey", opacity=0.15, point_size=2)
         p.add_mesh(fib, scalars="angle to flow (deg)", cmap="viridis", clim=(0, 90), line_width=3,
                    scalar_bar_args={"title": "angle to flow (deg)", "color": "black"})
-        _shot(p, "view_isometric", out / "fibres.png")
+        # framed on the concrete, not on the walls' extent: a slump's plate and lifted
+        # cone left the spread of the main job a fifth of the picture's width
+        _shot(p, "view_isometric", out / "fibres.png", bounds=concrete_bounds(x[fluid]))
         p.close()
         written.append(out / "fibres.png")
     return written

@@ -192,3 +192,36 @@ def test_run_log(run_dir):
     assert "step 1, dt = " in log and "CG p/v = " in log and "s left" in log
     assert log.count("] snapshot ") == 3 and log.count("] checkpoint at") == 1
     assert "6 steps to t = " in log and "results in" in log
+
+
+def test_the_fibre_picture_is_framed_on_the_concrete(tmp_path):
+    """A spread 0.6 m across on a plate 2 m wide under walls 1.2 m high (a lifted cone):
+    the fibres, drawn in colour, span more than a third of the picture's width (47%),
+    not the 13% they took when the camera framed the walls' extent."""
+    from parsph.kinds import FLUID, WALL
+    from parsph.render import concrete_bounds, render_snapshot
+
+    rng = np.random.default_rng(3)
+    walls = np.array([[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-0.02, 1.2)])
+    r = 0.3 * np.sqrt(rng.random(3000))
+    phi = 2 * np.pi * rng.random(3000)
+    fluid = np.column_stack([r * np.cos(phi), r * np.sin(phi), 0.02 * rng.random(3000)])
+    mid = fluid[:100]
+    turn = 2 * np.pi * rng.random(100)
+    half = 0.015 * np.column_stack([np.cos(turn), np.sin(turn), np.zeros(100)])
+    x = np.concatenate([walls, fluid, mid - half, mid + half])
+    kind = np.concatenate([np.full(len(walls), WALL), np.full(len(fluid) + 200, FLUID)])
+    first = len(walls) + len(fluid)
+    ends = np.column_stack([first + np.arange(100), first + 100 + np.arange(100)])
+    snap = {"x": x, "kind": kind, "v": np.zeros_like(x), "p": np.zeros(len(x)),
+            "attrs": {"spacing_m": 0.00615}, "fibres/ends": ends}
+    assert np.allclose(concrete_bounds(fluid, margin=0.0)[::2], fluid.min(axis=0))
+    render_snapshot(snap, tmp_path)
+    img = np.asarray(Image.open(tmp_path / "fibres.png").convert("RGB")).astype(int)
+    # the fibres are coloured (viridis), the fluid light grey, the outline grey; the
+    # colour bar along the bottom is left out
+    coloured = (img.max(axis=2) - img.min(axis=2)) > 40
+    cols = np.flatnonzero(coloured[: int(0.8 * img.shape[0])].any(axis=0))
+    width = (cols.max() - cols.min()) / img.shape[1]
+    print(f"fibres span {100 * width:.0f}% of the width")
+    assert width > 0.35, width
