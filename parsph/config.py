@@ -1565,13 +1565,17 @@ def _lbox_geometry() -> list[Param]:
 
 
 #: the L-box's body-force factor once the gate has stopped (with the strain rate from the
-#: prediction): a shorter step than the lift's, not a longer one. The layer in the trough
-#: is 4 to 10 spacings deep, and each step's projection leaves a velocity noise of about
-#: 4 mm/s per 10 ms of step (lbox-mix1 at 20 mm, from its 15 s state to 25 s: a median
-#: |u| of 4.1 to 4.9 mm/s at 10 ms, 1.8 mm/s at 4 ms), a strain rate of 0.1 to 0.3/s
-#: that keeps the whole mix yielded and creeping; with 0.08 (4.1 ms at 20 mm, 3.6 ms at
-#: 15 mm) it levels out and rests (docs/slump-notes.md, L-box)
-LBOX_BODY_FORCE_DT_AFTER_LIFT = 0.08
+#: prediction), the J-ring's, with the general 10 ms as its longest step. It was 0.08
+#: (2.3 ms at the paper's 6.15 mm) from 2026-12-20, when each step's projection left a
+#: velocity noise of about 4 mm/s per 10 ms of step (lbox-mix1 at 20 mm) and H1, then the
+#: mean of the columns, wandered. Since the free-surface rows that keep their pressure
+#: (2026-12-23) and H1 and H2 by the median of the columns (2026-12-25) both mixes rest
+#: with 0.35 at 6.15 mm: by the same rest test, PL 0.757 against 0.769 (Mix 1) and 0.801
+#: against 0.805 (Mix 2), H1 and H2 1.5 to 2.9% lower, t200 and t400 the same to 0.2%, in
+#: 1,384 s against 4,208 s and 1,784 s against 4,781 s on 2 ranks; the volume gauge
+#: drifts twice as far (-11% and -10% against -4.7%) (docs/slump-notes.md, "The L-box's
+#: step")
+LBOX_BODY_FORCE_DT_AFTER_LIFT = 0.35
 
 
 def _lbox_mix(name: str):
@@ -1585,7 +1589,7 @@ def _lbox_mix(name: str):
         _lbox_geometry(),
         {**mix_changes(mix),
          # the slump's resolution (its 23,581 particles in 5.50 L): 51,000 in the 12 L leg;
-         # 40 s, for the run stops itself at rest (at 15 mm: 17 s for both mixes, 32 s for Mix 1 at 10 mm)
+         # 40 s, for the run stops itself at rest (at 12 to 17 s from 6.15 to 15 mm, 2026-12-25)
          "spacing_m": 0.00615, "end_time_s": 40.0, "solver.body_force_dt": SLUMP_BODY_FORCE_DT,
          "solver.body_force_dt_after_lift": LBOX_BODY_FORCE_DT_AFTER_LIFT,
          "walls.keep_mix_out": MIX_KEEP_MIX_OUT},

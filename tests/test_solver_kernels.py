@@ -233,9 +233,8 @@ def test_the_physics_after_a_lift():
     instant removal; with it, that body-force factor and the strain rate from the
     prediction, the rest as before the lift's end. The seed's slumps have 0.7 and a
     longest step of 20 ms after the lift (10 ms before it), their J-rings 0.35 and
-    10 ms, their L-boxes 0.08 (a
-    shorter step than the lift's 0.25 once the gate has stopped) and keep their mix out
-    of the walls; the slumps and J-rings do not."""
+    10 ms, their L-boxes 0.35 and 10 ms too (0.08 before 2026-12-25) and keep their mix
+    out of the walls, as the slumps and J-rings do."""
     for case, sets in [("slump-mix1", ["solver.body_force_dt_after_lift=0"]),
                        ("slump-mix1", ["geometry.lift_time_s=0"]),
                        ("slump-bingham", []),
@@ -250,7 +249,7 @@ def test_the_physics_after_a_lift():
     for case in ("lbox-mix1", "lbox-mix2"):
         cfg = load_config(case, [], spacing=0.02)
         after = physics_after_lift(cfg, physics_from_config(cfg))
-        assert after.body_force_dt == 0.08 and after.rheology_from_prediction
+        assert after.body_force_dt == 0.35 and after.rheology_from_prediction
         assert after.dt_max == physics_from_config(cfg).dt_max
         assert cfg.walls.keep_mix_out and after.keep_mix_out
     # the seed mixes' slumps and J-rings keep their mix out too; the verification cases do not
