@@ -1571,7 +1571,7 @@ def _lbox_geometry() -> list[Param]:
 #: mean of the columns, wandered. Since the free-surface rows that keep their pressure
 #: (2026-12-23) and H1 and H2 by the median of the columns (2026-12-25) both mixes rest
 #: with 0.35 at 6.15 mm: by the same rest test, PL 0.757 against 0.769 (Mix 1) and 0.801
-#: against 0.805 (Mix 2), H1 and H2 1.5 to 2.9% lower, t200 and t400 the same to 0.2%, in
+#: against 0.805 (Mix 2), H1 and H2 1.5 to 2.9% lower, t200 and t400 the same to 0.4%, in
 #: 1,384 s against 4,208 s and 1,784 s against 4,781 s on 2 ranks; the volume gauge
 #: drifts twice as far (-11% and -10% against -4.7%) (docs/slump-notes.md, "The L-box's
 #: step")

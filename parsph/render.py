@@ -162,7 +162,7 @@ def render_snapshot(snap: dict, out: Path, flow=None) -> list[Path]:
         p.add_mesh(fib, scalars="angle to flow (deg)", cmap="viridis", clim=(0, 90), line_width=3,
                    scalar_bar_args={"title": "angle to flow (deg)", "color": "black"})
         # framed on the concrete, not on the walls' extent: a slump's plate and lifted
-        # cone left the spread of the main job a fifth of the picture's width
+        # cone left the spread of the main job a quarter of the picture's width
         _shot(p, "view_isometric", out / "fibres.png", bounds=concrete_bounds(x[fluid]))
         p.close()
         written.append(out / "fibres.png")
