@@ -7,7 +7,7 @@ Writes into ``DIR/pictures``:
   coloured by the pressure;
 - ``fibres.png`` (runs with fibres): the fibres as lines coloured by their angle to the
   flow direction, 0 deg along it, 90 deg across, over the fluid in light grey, framed on
-  the fluid (:func:`concrete_bounds`);
+  the fluid (:func:`frame_bounds`);
 - ``flow.gif``: every snapshot (at most :data:`MAX_FRAMES`, evenly chosen) from the side,
   coloured by speed on one colour scale for the whole run (frames assembled with Pillow,
   which matplotlib already brings: no video encoder needed);
@@ -123,7 +123,7 @@ def _shot(plotter, view: str, path: Path | None, bounds=None):
     return img
 
 
-def concrete_bounds(x: np.ndarray, margin: float = 0.05) -> np.ndarray:
+def frame_bounds(x: np.ndarray, margin: float = 0.05) -> np.ndarray:
     """(xmin, xmax, ymin, ymax, zmin, zmax) of the points ``x`` (m), widened on every
     side by ``margin`` of their largest extent, the camera's frame."""
     lo, hi = x.min(axis=0), x.max(axis=0)
@@ -163,7 +163,7 @@ def render_snapshot(snap: dict, out: Path, flow=None) -> list[Path]:
                    scalar_bar_args={"title": "angle to flow (deg)", "color": "black"})
         # framed on the concrete, not on the walls' extent: a slump's plate and lifted
         # cone left the spread of the main job a quarter of the picture's width
-        _shot(p, "view_isometric", out / "fibres.png", bounds=concrete_bounds(x[fluid]))
+        _shot(p, "view_isometric", out / "fibres.png", bounds=frame_bounds(x[fluid]))
         p.close()
         written.append(out / "fibres.png")
     return written
@@ -185,7 +185,7 @@ def animate(files: list[Path], path: Path, frame_ms: int = 120) -> Path:
         _add_scene(pv, p, s, "speed", "speed (m/s)", clim=(0.0, max(vmax, 1e-12)))
         p.add_text(f"t = {float(s['attrs']['time_s']):.3f} s", color="black", font_size=14)
         if bounds is None:  # one camera for every frame: the first frame with its walls
-            bounds = np.column_stack([s["x"].min(axis=0), s["x"].max(axis=0)]).ravel()
+            bounds = frame_bounds(s["x"], margin=0.0)
         frames.append(Image.fromarray(_shot(p, "view_xz", None, bounds)))
         p.close()
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=frame_ms, loop=0)

@@ -199,7 +199,7 @@ def test_the_fibre_picture_is_framed_on_the_concrete(tmp_path):
     the fibres, drawn in colour, span more than a third of the picture's width (47%),
     not the 13% they took when the camera framed the walls' extent."""
     from parsph.kinds import FLUID, WALL
-    from parsph.render import concrete_bounds, render_snapshot
+    from parsph.render import frame_bounds, render_snapshot
 
     rng = np.random.default_rng(3)
     walls = np.array([[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-0.02, 1.2)])
@@ -215,7 +215,7 @@ def test_the_fibre_picture_is_framed_on_the_concrete(tmp_path):
     ends = np.column_stack([first + np.arange(100), first + 100 + np.arange(100)])
     snap = {"x": x, "kind": kind, "v": np.zeros_like(x), "p": np.zeros(len(x)),
             "attrs": {"spacing_m": 0.00615}, "fibres/ends": ends}
-    assert np.allclose(concrete_bounds(fluid, margin=0.0)[::2], fluid.min(axis=0))
+    assert np.allclose(frame_bounds(fluid, margin=0.0)[::2], fluid.min(axis=0))
     render_snapshot(snap, tmp_path)
     img = np.asarray(Image.open(tmp_path / "fibres.png").convert("RGB")).astype(int)
     # the fibres are coloured (viridis), the fluid light grey, the outline grey; the
