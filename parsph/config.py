@@ -350,8 +350,15 @@ SCHEMA: tuple[Param, ...] = (
           "divergence of position below which a particle is on the free surface",
           min=0.0, max=3.0, min_inclusive=False, max_inclusive=False),
     Param("solver.shifting", float, 2.0, "",
-          "particle shifting coefficient A of Lind et al. (2012), dr = -A h |u| dt grad C",
+          "particle shifting coefficient A of Lind et al. (2012), dr = -A h U dt grad C",
           min=0.0),
+    Param("solver.shifting_speed", str, "own", "",
+          "the speed U of the shift: own, every particle its own |u| (Lind et al. 2012), which "
+          "leaves the slow layers on a no-slip wall to pair up; largest, the mix's largest "
+          "speed for the particles inside and their own on the free surface, which orders "
+          "those layers but leaves a spread's upper layers dilute (experimental: "
+          "docs/slump-notes.md, \"The shift's speed\")",
+          choices=("own", "largest")),
     Param("solver.density_relaxation", float, 0.01, "",
           "share of the density error (1 - rho/rho0) removed per step by the pressure "
           "(stabilised ISPH, Asai et al. 2012)", min=0.0, max=1.0),

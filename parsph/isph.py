@@ -31,9 +31,10 @@ The phases, in order (Cummins & Rudman 1999; Shao & Lo 2003):
 5. corrector :math:`u^{n+1} = \tilde u - \Delta t \nabla p / \rho` with the corrected
    gradient (Bonet & Lok 1999);
 6. advection :math:`x^{n+1} = x^n + \Delta t u^{n+1}`, then particle shifting against
-   volume drift and clumping (Lind et al. 2012), only along the surface near the free
-   surface (:func:`shift_direction`) and not on fibre ends (they follow the flow); the
-   fibres are then restored to their length with no end in a wall
+   volume drift and clumping (Lind et al. 2012), by each particle's own speed or the
+   mix's largest (:func:`shift_reach`), only along the surface near the free surface
+   (:func:`shift_direction`) and not on fibre ends (they follow the flow); the fibres
+   are then restored to their length with no end in a wall
    (:func:`parsph.fibres.hold_off_walls`);
 7. migration of the particles to their new owners (with kept lists, only when they
    expire).
@@ -120,6 +121,7 @@ class Physics:
     free_surface_hysteresis: float = 0.15  # band of div r within which a particle keeps its side
     surface_table: tuple = ()  # (C, d) of surface_depth_table: p = 0 that deep; (): SURFACE_OFFSET
     surface_weight_floor: float = 0.05  # least w / sum_j c_ij of a free-surface row (0: p = 0 below w = 0)
+    shifting_speed: str = "own"  # U of the shift: own |u_i|, or largest (inside; own on the surface)
 
 
 @dataclass
@@ -493,9 +495,10 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     # 6. advection and shifting
     x_new = ps["x"] + dt * v_new
     if ph.shifting > 0:
-        x_new -= (ph.shifting * h * dt * op.row_norms(v_new))[:, None] * shift_direction(
-            ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, moving & (ps["kind"] != FIBRE_END), h,
-            kind_a != WALL)
+        shifted = moving & (ps["kind"] != FIBRE_END)
+        reach = shift_reach(ph.shifting, h, dt, op.row_norms(v_new), shifted, free, ph.shifting_speed, dist)
+        x_new -= reach[:, None] * shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, shifted, h,
+                                                  kind_a != WALL)
     # the walls at the start of the step, against which both the mix and the fibre ends
     # are kept out of them
     walls_now = (kind_a == WALL, xa, v_a, normal_a, depth_a)
@@ -519,9 +522,35 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
     return ps, report
 
 
+def shift_reach(a, h, dt, speed, shifted, free, mode, dist):
+    r"""The coefficient D_i = A h U_i dt (m^2) of the shift dr_i = -D_i s_i
+    (:func:`shift_direction`); zero on the rows that are not ``shifted``. With ``mode`` "own", U_i = |u_i| (Lind et al. 2012). With
+    "largest" (experimental), U_i is the largest |u| of the shifted rows on all ranks
+    for the particles inside, and |u_i| on the free surface: the disorder that the
+    shift undoes grows with the velocity differences across a support, not with a
+    particle's own speed, and on a no-slip wall the slow layers under the sheared mix pair up where
+    |u_i| shifts them too little (the slump of Mix 1 at 0.6 s: 79% of the particles one
+    to two spacings above the plate have a neighbour nearer than 0.8 dx, against 15%
+    farther up). One speed for the whole mix is what the delta-plus SPH takes (Sun et
+    al. 2017, D = CFL Ma (2h)^2 = 4 h U_max dt). The free surface keeps its own: there
+    the shift runs along the surface, and a thin spread's surface shifted at the
+    largest speed creeps outward on the shift alone (Roussel & Coussot at 200 Pa: still
+    spreading at 6 s, +3.2% against -0.2% with its own). Not the default: it leaves a
+    spread's upper layers dilute (docs/slump-notes.md, "The shift's speed"). Collective
+    with "largest"."""
+    u = np.where(shifted, speed, 0.0)
+    if mode == "largest":
+        u = np.where(shifted & ~free, dist.max(u, empty=0.0), u)
+    # not capped: on a disordered periodic lattice shifted alone D = 0.4 h^2 orders the
+    # particles and 0.6 h^2 pairs them (scripts/shift_stability.py), and the defaults
+    # (A CFL = 0.4) may pass 0.4 where u^(n+1) outruns the step's CFL speed, but a cap
+    # there moved Roussel & Coussot's resting core from 1.00 to 0.96 particles a dx^3
+    return a * h * dt * u
+
+
 def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h, fluid_a):
-    r"""The direction s_i of the particle shift dr_i = -A h |u_i| dt s_i (Lind et al.
-    2012). Inside the fluid (no free surface, |grad C| h below half the detection
+    r"""The direction s_i of the particle shift dr_i = -D_i s_i (Lind et al. 2012; D_i
+    of :func:`shift_reach`). Inside the fluid (no free surface, |grad C| h below half the detection
     threshold) s = grad C. On a free-surface particle grad C is mostly the surface
     itself, and shifting along it would push particles out through the surface or pack
     them against it: there s = (I - n n) grad C, only its part along the surface, with

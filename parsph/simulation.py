@@ -45,6 +45,7 @@ def physics_from_config(cfg) -> Physics:
         eta=cfg.fluid.viscosity_pa_s, tau0=cfg.fluid.yield_stress_pa, m_reg=cfg.fluid.regularisation_s,
         eta_cap=cfg.fluid.viscosity_cap_pa_s, slip_walls=cfg.walls.slip,
         free_surface_threshold=s.free_surface_threshold, shifting=s.shifting,
+        shifting_speed=s.shifting_speed,
         pressure_rtol=s.pressure_rtol, viscous_rtol=s.viscous_rtol, cg_maxiter=s.cg_maxiter,
         cfl=s.cfl, dt_max=s.dt_max_s, density_relaxation=s.density_relaxation,
         picard_iterations=s.picard_iterations,
@@ -156,9 +157,9 @@ def _full_supports(ps: ParticleSet, dist: Distributor, ph: Physics):
     """The neighbour lists of the mix particles (``off``, ``r``; the mix's rows only),
     which of them have a full kernel support (div r > 2.9: ``sel``), and the mean over
     those of the kernel density sum_j m_j W_ij relative to their reference density.
-    Collective."""
+    Returns also ``mix_a``, which of the rows and ghosts are mix. Collective."""
     dist.build_halo(ps, 2 * ph.h)
-    gh = dist.ghosts(ps, ["x", "m", "vol"])
+    gh = dist.ghosts(ps, ["x", "m", "vol", "kind"])
     # the rows of the mix alone, put first: the walls' rows are not needed, and with
     # them (three quarters of a slump's particles, with their pairs among themselves)
     # this search set the peak memory of a run
@@ -171,35 +172,42 @@ def _full_supports(ps: ParticleSet, dist: Distributor, ph: Physics):
     rho = op.kernel_density(off, idx, r, np.concatenate([ps["m"][order], gh["m"]]), ph.h)
     sel = divr > 2.9
     density = dist.sum((rho[sel] / ps["rho"][mix][sel]).sum()) / max(dist.count(int(sel.sum())), 1)
-    return off, r, sel, density
+    mix_a = np.concatenate([ps["kind"][order] != WALL, gh["kind"] != WALL])
+    return off, idx, r, sel, density, mix_a
 
 
 def mean_interior_density(ps: ParticleSet, dist: Distributor, ph: Physics) -> float:
     """The mean kernel density sum_j m_j W_ij over fluid particles with a full kernel
     support (div r > 2.9), relative to their reference density: a volume-drift gauge
     (:func:`interior_gauges` adds the particles' order). Collective."""
-    return _full_supports(ps, dist, ph)[3]
+    return _full_supports(ps, dist, ph)[4]
 
 
 def interior_gauges(ps: ParticleSet, dist: Distributor, ph: Physics) -> dict:
     """Gauges of the mix particles with a full kernel support (div r > 2.9), from one
     neighbour search: ``density``, the volume-drift gauge of
-    :func:`mean_interior_density`; and their order, ``nearest_median_dx``, the median
-    distance to the nearest particle in spacings (1 on the starting lattice), and
-    ``close_per_particle``, the mean number of particles nearer than CLOSE_PAIR_DX
-    spacings. The kernel sum rises when particles pair up as well as when the mix is
+    :func:`mean_interior_density`; and their order among themselves,
+    ``nearest_median_dx``, the median distance to the nearest mix particle in spacings
+    (1 on the starting lattice), and ``close_per_particle``, the mean number of mix
+    particles nearer than CLOSE_PAIR_DX spacings. A wall particle does not count: the
+    mix on a plate lies half a spacing above its top layer's centres where the walls
+    let it sink to the surface (``walls.keep_mix_out`` puts it there), a wall's
+    lattice and not the mix pairing (Mix 1's slump at rest: 1.12 close neighbours a
+    particle with the walls counted, 0.91 without; docs/slump-notes.md, "The shift's
+    speed"). The kernel sum rises when particles pair up as well as when the mix is
     compressed, and pairs leave the distances short: in the L-box at rest the sum rose
     by 11% while the neighbours within the support fell by 7% (docs/slump-notes.md, "The
     volume gauge"). Collective."""
-    off, r, sel, density = _full_supports(ps, dist, ph)
+    off, idx, r, sel, density, mix_a = _full_supports(ps, dist, ph)
+    r_mix = np.where(mix_a[idx], r, np.inf)
     # each row's pairs are contiguous: a reduction from each non-empty row's start runs
     # to the next one's, which is its own end (a full support is never empty)
     filled = np.flatnonzero(np.diff(off) > 0)
     nearest = np.full(len(off) - 1, np.inf)
     close = np.zeros(len(off) - 1)
     if filled.size:
-        nearest[filled] = np.minimum.reduceat(r, off[filled]) / ph.dx
-        close[filled] = np.add.reduceat((r < CLOSE_PAIR_DX * ph.dx).astype(np.float64), off[filled])
+        nearest[filled] = np.minimum.reduceat(r_mix, off[filled]) / ph.dx
+        close[filled] = np.add.reduceat((r_mix < CLOSE_PAIR_DX * ph.dx).astype(np.float64), off[filled])
     # the median from the histogram summed over the ranks, to NEAREST_BIN_DX
     bins = int(round(2.0 * ph.h / ph.dx / NEAREST_BIN_DX))
     counts = dist.sum(np.histogram(nearest[sel], bins=bins, range=(0.0, bins * NEAREST_BIN_DX))[0]

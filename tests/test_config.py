@@ -88,7 +88,7 @@ SCHEMA_DEFAULTS = {
     "h_over_dx": 1.3, "seed": 1, "fluid.regularisation_s": 1e5, "fluid.viscosity_cap_pa_s": 0.0,
     "solver.cfl": 0.2, "solver.dt_max_s": 1e-2, "solver.pressure_rtol": 1e-8,
     "solver.viscous_rtol": 1e-8, "solver.cg_maxiter": 5000, "solver.free_surface_threshold": 2.2,
-    "solver.shifting": 2.0, "solver.density_relaxation": 0.01, "solver.picard_iterations": 1, "solver.max_steps": 0,
+    "solver.shifting": 2.0, "solver.shifting_speed": "own", "solver.density_relaxation": 0.01, "solver.picard_iterations": 1, "solver.max_steps": 0,
     "solver.preconditioner": "two-level", "solver.incremental_projection": True,
     "solver.rheology_from_prediction": False, "solver.surface_offset": "kernel-sum",
     "solver.free_surface_hysteresis": 0.15, "solver.surface_weight_floor": 0.05,

@@ -364,8 +364,9 @@ def test_the_interior_gauges_see_a_pair_that_the_density_alone_would_call_compre
     block's inner ones): on the lattice the nearest neighbour is one spacing (to the
     histogram's 0.005) and no pair is close; one particle moved half a spacing towards its
     neighbour makes one close pair, counted at the ends with a full support, and raises the kernel density
-    that the volume gauge reads, with no change of the block's volume."""
-    from parsph.kinds import FLUID
+    that the volume gauge reads, with no change of the block's volume; made a wall
+    particle, it is no pair of the mix."""
+    from parsph.kinds import FLUID, WALL
     from parsph.simulation import CLOSE_PAIR_DX, interior_gauges
     cfg = load_config("hydrostatic", ["spacing_m=0.01"])
     ph = physics_from_config(cfg)
@@ -374,9 +375,10 @@ def test_the_interior_gauges_see_a_pair_that_the_density_alone_would_call_compre
     n = len(x)
     rho = 1000.0
 
-    def gauges(pos):
+    def gauges(pos, kind=None):
+        kind = np.full(n, FLUID, np.int8) if kind is None else kind
         ps = ParticleSet({"id": np.arange(n, dtype=np.int64), "x": pos, "v": np.zeros((n, 3)),
-                          "kind": np.full(n, FLUID, np.int8), "vol": np.full(n, dx ** 3),
+                          "kind": kind, "vol": np.full(n, dx ** 3),
                           "m": np.full(n, rho * dx ** 3), "rho": np.full(n, rho)})
         box = Box((-dx, -dx, -dx), (13 * dx, 13 * dx, 13 * dx))
         return interior_gauges(ps, Distributor(box, comm=MPI.COMM_SELF), ph)
@@ -409,3 +411,26 @@ def test_the_interior_gauges_see_a_pair_that_the_density_alone_would_call_compre
     assert abs(paired["close_per_particle"] - close) < 1e-12
     assert abs(paired["nearest_median_dx"] - median) <= 0.005
     assert paired["density"] > on["density"]
+    kind = np.full(n, FLUID, np.int8)
+    kind[i] = WALL
+    beside_a_wall = gauges(moved, kind)
+    assert beside_a_wall["close_per_particle"] == 0.0
+    assert abs(beside_a_wall["nearest_median_dx"] - 1.0) <= 0.005
+
+
+def test_shift_reach_takes_the_mix_largest_speed_inside_and_its_own_on_the_surface():
+    """shift_reach: D = A h U dt with U the largest speed of the shifted rows for the
+    rows inside, each free-surface row's own speed, nothing for rows not shifted (a
+    faster wall does not set U)."""
+    from parsph.isph import shift_reach
+
+    dist = Distributor(Box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), comm=MPI.COMM_SELF)
+    speed = np.array([0.1, 0.3, 0.2, 0.05, 0.9])
+    shifted = np.array([True, True, True, True, False])
+    free = np.array([False, False, True, False, False])
+    a, h, dt = 2.0, 0.01, 0.004
+    own = shift_reach(a, h, dt, speed, shifted, free, "own", dist)
+    assert np.allclose(own, a * h * dt * np.array([0.1, 0.3, 0.2, 0.05, 0.0]), rtol=1e-15, atol=0)
+    largest = shift_reach(a, h, dt, speed, shifted, free, "largest", dist)
+    assert np.allclose(largest, a * h * dt * np.array([0.3, 0.3, 0.2, 0.3, 0.0]), rtol=1e-15, atol=0)
+
