@@ -524,12 +524,13 @@ def _step_active(ps: ParticleSet, dist: Distributor, ph: Physics, dt: float,
 
 def shift_reach(a, h, dt, speed, shifted, free, mode, dist):
     r"""The coefficient D_i = A h U_i dt (m^2) of the shift dr_i = -D_i s_i
-    (:func:`shift_direction`); zero on the rows that are not ``shifted``. With ``mode`` "own", U_i = |u_i| (Lind et al. 2012). With
-    "largest" (experimental), U_i is the largest |u| of the shifted rows on all ranks
-    for the particles inside, and |u_i| on the free surface: the disorder that the
-    shift undoes grows with the velocity differences across a support, not with a
-    particle's own speed, and on a no-slip wall the slow layers under the sheared mix pair up where
-    |u_i| shifts them too little (the slump of Mix 1 at 0.6 s: 79% of the particles one
+    (:func:`shift_direction`); zero on the rows that are not ``shifted``. With ``mode``
+    "own", U_i = |u_i| (Lind et al. 2012). With "largest" (experimental), U_i is the
+    largest |u| of the shifted rows on all ranks for the particles inside, and |u_i| on
+    the free surface: the disorder that the shift undoes grows with the velocity
+    differences across a support, not with a particle's own speed, and on a no-slip
+    wall the slow layers under the sheared mix pair up where |u_i| shifts them too
+    little (the slump of Mix 1 at 0.6 s: 79% of the particles one
     to two spacings above the plate have a neighbour nearer than 0.8 dx, against 15%
     farther up). One speed for the whole mix is what the delta-plus SPH takes (Sun et
     al. 2017, D = CFL Ma (2h)^2 = 4 h U_max dt). The free surface keeps its own: there
@@ -550,8 +551,8 @@ def shift_reach(a, h, dt, speed, shifted, free, mode, dist):
 
 def shift_direction(ps, dist, off, idx, r_ij, vol_a, gc, gc_h, free, movable, h, fluid_a):
     r"""The direction s_i of the particle shift dr_i = -D_i s_i (Lind et al. 2012; D_i
-    of :func:`shift_reach`). Inside the fluid (no free surface, |grad C| h below half the detection
-    threshold) s = grad C. On a free-surface particle grad C is mostly the surface
+    of :func:`shift_reach`). Inside the fluid (no free surface, |grad C| h below half
+    the detection threshold) s = grad C. On a free-surface particle grad C is mostly the surface
     itself, and shifting along it would push particles out through the surface or pack
     them against it: there s = (I - n n) grad C, only its part along the surface, with
     the surface normal n from the kernel average of grad C over the neighbours in the

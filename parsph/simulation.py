@@ -156,8 +156,9 @@ NEAREST_BIN_DX = 0.005
 def _full_supports(ps: ParticleSet, dist: Distributor, ph: Physics):
     """The neighbour lists of the mix particles (``off``, ``r``; the mix's rows only),
     which of them have a full kernel support (div r > 2.9: ``sel``), and the mean over
-    those of the kernel density sum_j m_j W_ij relative to their reference density.
-    Returns also ``mix_a``, which of the rows and ghosts are mix. Collective."""
+    those of the kernel density sum_j m_j W_ij relative to their reference density,
+    how many they are on all ranks (at least 1), and ``mix_a``, which of the rows and
+    ghosts are mix. Collective."""
     dist.build_halo(ps, 2 * ph.h)
     gh = dist.ghosts(ps, ["x", "m", "vol", "kind"])
     # the rows of the mix alone, put first: the walls' rows are not needed, and with
@@ -171,9 +172,10 @@ def _full_supports(ps: ParticleSet, dist: Distributor, ph: Physics):
     divr = op.support_sums(off, idx, r, xa, vol_a, ph.h, ph.dx, np.ones(len(off) - 1, np.bool_))[0]
     rho = op.kernel_density(off, idx, r, np.concatenate([ps["m"][order], gh["m"]]), ph.h)
     sel = divr > 2.9
-    density = dist.sum((rho[sel] / ps["rho"][mix][sel]).sum()) / max(dist.count(int(sel.sum())), 1)
+    n_sel = max(dist.count(int(sel.sum())), 1)
+    density = dist.sum((rho[sel] / ps["rho"][mix][sel]).sum()) / n_sel
     mix_a = np.concatenate([ps["kind"][order] != WALL, gh["kind"] != WALL])
-    return off, idx, r, sel, density, mix_a
+    return off, idx, r, sel, density, n_sel, mix_a
 
 
 def mean_interior_density(ps: ParticleSet, dist: Distributor, ph: Physics) -> float:
@@ -198,7 +200,7 @@ def interior_gauges(ps: ParticleSet, dist: Distributor, ph: Physics) -> dict:
     compressed, and pairs leave the distances short: in the L-box at rest the sum rose
     by 11% while the neighbours within the support fell by 7% (docs/slump-notes.md, "The
     volume gauge"). Collective."""
-    off, idx, r, sel, density, mix_a = _full_supports(ps, dist, ph)
+    off, idx, r, sel, density, n_sel, mix_a = _full_supports(ps, dist, ph)
     r_mix = np.where(mix_a[idx], r, np.inf)
     # each row's pairs are contiguous: a reduction from each non-empty row's start runs
     # to the next one's, which is its own end (a full support is never empty)
@@ -220,7 +222,7 @@ def interior_gauges(ps: ParticleSet, dist: Distributor, ph: Physics) -> dict:
         before = below[b - 1] if b > 0 else 0.0
         median = float((b + (0.5 * total - before) / counts[b]) * NEAREST_BIN_DX)
     return {"density": density, "nearest_median_dx": median,
-            "close_per_particle": dist.sum(float(close[sel].sum())) / max(dist.count(int(sel.sum())), 1)}
+            "close_per_particle": dist.sum(float(close[sel].sum())) / n_sel}
 
 
 def fresh_state(cfg, comm: MPI.Comm, ph: Physics) -> RunState:

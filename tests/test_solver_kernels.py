@@ -433,4 +433,3 @@ def test_shift_reach_takes_the_mix_largest_speed_inside_and_its_own_on_the_surfa
     assert np.allclose(own, a * h * dt * np.array([0.1, 0.3, 0.2, 0.05, 0.0]), rtol=1e-15, atol=0)
     largest = shift_reach(a, h, dt, speed, shifted, free, "largest", dist)
     assert np.allclose(largest, a * h * dt * np.array([0.3, 0.3, 0.2, 0.3, 0.0]), rtol=1e-15, atol=0)
-
