@@ -1,19 +1,22 @@
 """How large the shift's coefficient D may be before the shift itself pairs the
 particles (parsph.isph.shift_reach): a periodic cubic lattice of 12^3 particles,
-disordered by a normal jitter of 0.15 dx, shifted 200 times by dr = -D grad C (Lind et
-al. 2012, with their term 1 + 0.2 (W/W(dx))^4; Wendland C2, h = 1.3 dx), the same D for
-every particle and nothing else moving. Prints, for each D / h^2 given (default 0.1 0.2
-0.4 0.6 1.0), the median distance to the nearest particle and the share of particles
-with one nearer than 0.8 dx after 1, 10, 50 and 200 shifts.
+disordered by a normal jitter of 0.15 dx, shifted 200 times by dr = -D grad C (the
+solver's grad C of Lind et al. 2012, with their term 1 + 0.2 (W/W(dx))^4; Wendland C2,
+h = 1.3 dx), the same D for every particle and nothing else moving. Prints, for each
+D / h^2 given (default 0.1 0.2 0.4 0.6 1.0), the median distance to the nearest
+particle and the share of particles with one nearer than 0.8 dx after 1, 10, 50 and
+200 shifts.
 
     python scripts/shift_stability.py [D/h^2 ...]
 """
+import itertools
 import sys
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from parsph.kernels import f_wendland, w_wendland
+from parsph import operators as op
+from parsph.neighbours import build_neighbours
 
 DX = 1.0
 H = 1.3 * DX
@@ -22,19 +25,13 @@ BOX = N * DX
 
 
 def concentration_gradient(x):
-    """grad C_i = sum_j V_j (1 + 0.2 (W_ij / W(dx))^4) grad W_ij over the periodic box."""
-    pairs = cKDTree(x, boxsize=BOX).query_pairs(2.0 * H, output_type="ndarray")
-    i, j = pairs[:, 0], pairs[:, 1]
-    d = x[i] - x[j]
-    d -= BOX * np.round(d / BOX)
-    r = np.linalg.norm(d, axis=1)
-    w = np.array([w_wendland(a, H) for a in r])
-    f = np.array([f_wendland(a, H) for a in r])
-    g = ((1.0 + 0.2 * (w / w_wendland(DX, H)) ** 4) * f)[:, None] * d
-    out = np.zeros_like(x)
-    np.add.at(out, i, DX ** 3 * g)
-    np.add.at(out, j, -DX ** 3 * g)
-    return out
+    """grad C of the solver (:func:`parsph.operators.support_sums`) over the periodic
+    box: the particles' images within a support of a face are its ghosts."""
+    images = [x + BOX * np.array(s) for s in itertools.product((-1, 0, 1), repeat=3) if any(s)]
+    ghosts = np.concatenate([g[np.all((g > -2.0 * H) & (g < BOX + 2.0 * H), axis=1)] for g in images])
+    xa = np.ascontiguousarray(np.concatenate([x, ghosts]))
+    off, idx, r = build_neighbours(xa, 2.0 * H, len(x))
+    return op.support_sums(off, idx, r, xa, np.full(len(xa), DX ** 3), H, DX, np.ones(len(x), np.bool_))[1]
 
 
 def order(x):
